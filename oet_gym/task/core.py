@@ -1,0 +1,319 @@
+"""The OET task over any :class:`~oet_gym.backends.base.Backend` (the paper's Algorithm 1).
+
+Backend-agnostic and API-agnostic: it takes an array of actions, drives the backend one
+control period and returns arrays (observations, masks, rewards, terminations, events) and
+a :class:`~oet_gym.task.snapshot.TaskSnapshot`. The PettingZoo and Gymnasium envs are thin
+adapters around it.
+
+Order of one step:
+1. every active bead's trap moves one cell by its action (a move that would leave the grid
+   or put the bead against the wall holds the trap and is flagged ``invalid_action``);
+2. the backend advances one control period;
+3. failures: physical escapes and contacts reported by the backend; pairs of traps closer
+   than their safe distance (the one predicate, :func:`oet_gym.safe_distance.conflict_pairs`)
+   fail every active member, the weaker bead (smaller trap force; ties both) by ``"escape"``,
+   the stronger by ``"collision"``; a trap on an obstacle cell or an impurity's inflated disc
+   fails by ``"collision"``; failed beads' traps are switched off;
+4. arrivals: an active bead whose trap is on its assigned goal cell and whose bead is within
+   ``arrival_tolerance_um`` of the goal arrives; it stays there as a fixed obstacle and its
+   goal is taken;
+5. every ``assignment_period`` steps, goals are re-assigned within each type;
+6. rewards, observations and the snapshot.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from oet_gym.actions import ACTION_DELTAS, N_ACTIONS
+from oet_gym.backends.base import Backend, BackendState
+from oet_gym.config import OETConfig
+from oet_gym.patterns import PatternContext, get_pattern
+from oet_gym.safe_distance import conflict_pairs, resolve_safe_distances
+from oet_gym.task.assignment import assign_goals, assignment_cost
+from oet_gym.task.grid import cell_centres, positions_to_cells, wall_margin_mask
+from oet_gym.task.occupancy import OccupancyModel
+from oet_gym.task.scenario import check_layout, sample_layout
+from oet_gym.task.snapshot import ACTIVE, ARRIVED, COLLIDED, ESCAPED, TaskSnapshot
+
+EVENT_NONE = "none"
+EVENT_ARRIVED = "arrived"
+EVENT_ESCAPE = "escape"
+EVENT_COLLISION = "collision"
+
+
+@dataclass(frozen=True)
+class TaskStep:
+    """Everything one reset or step produced, as arrays in agent order.
+
+    Attributes:
+        maps: ``(N, 3, H, W)`` float32 target-centred maps.
+        action_mask: ``(N, 9)`` int8, 1 where a move is allowed.
+        rewards: ``(N,)`` float reward of this step (0 for beads already done).
+        terminated: ``(N,)`` bool, True for beads that became done at this step.
+        truncated: True when the step limit was reached.
+        events: Event name per bead for this step.
+        invalid_action: ``(N,)`` bool, the bead's action was held (left the grid).
+        snapshot: The shared read-only snapshot.
+    """
+
+    maps: np.ndarray
+    action_mask: np.ndarray
+    rewards: np.ndarray
+    terminated: np.ndarray
+    truncated: bool
+    events: tuple[str, ...]
+    invalid_action: np.ndarray
+    snapshot: TaskSnapshot
+
+
+class OETTask:
+    """Stateful task logic: grid, constraints, goals, rewards over one backend."""
+
+    def __init__(self, config: OETConfig, backend: Backend) -> None:
+        """Build the task.
+
+        Args:
+            config: The validated config.
+            backend: The world to drive.
+        """
+        self.config = config
+        self.backend = backend
+        self.safe_distances = resolve_safe_distances(config)
+        self.types = np.asarray(config.agent_types, dtype=np.int64)
+        self.agent_ids = config.agent_ids
+        self.n = len(self.types)
+        self.type_radii = np.array([b.radius_um for b in config.bead_types])
+        self.type_force = np.array([config.physics.trap_force(b) for b in config.bead_types])
+        self.occupancy = OccupancyModel(
+            grid_shape=config.grid_shape,
+            cell_um=config.cell_um,
+            safe_distances=self.safe_distances,
+            bead_radii=self.type_radii,
+            obstacle_cells=np.asarray(config.obstacle_cells, dtype=np.int64).reshape(-1, 2),
+        )
+        self._deltas = ACTION_DELTAS
+        self._wall_margin = np.stack(
+            [wall_margin_mask(float(r), config.cell_um, config.grid_shape) for r in self.type_radii]
+        )
+        self.step_index = 0
+        self.status = np.zeros(self.n, dtype=np.int64)
+        self.cells = np.zeros((self.n, 2), dtype=np.int64)
+        self.goal_cells = np.zeros((self.n, 2), dtype=np.int64)  # all goals, agent order
+        self.assigned = np.arange(self.n)  # goal index (into goal_cells) per bead
+        self.goal_taken = np.zeros(self.n, dtype=bool)
+        self.world: BackendState | None = None
+
+    # ------------------------------------------------------------------ layout
+    def _layout(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        cfg = self.config
+        allowed = ~self.occupancy.static
+        ids = self.agent_ids
+        if cfg.starts_um is not None:
+            starts = positions_to_cells(np.asarray(cfg.starts_um), cfg.cell_um, cfg.grid_shape)
+        else:
+            starts = sample_layout(
+                self.types, self.safe_distances, cfg.cell_um, allowed, self.occupancy.offsets, rng
+            )
+        check_layout(starts, self.types, self.safe_distances, cfg.cell_um, allowed, ids, what="start")
+        if cfg.goals_um is not None:
+            goals = positions_to_cells(np.asarray(cfg.goals_um), cfg.cell_um, cfg.grid_shape)
+        else:
+            ctx = PatternContext(self.safe_distances, allowed, self.occupancy.offsets)
+            goals = np.asarray(get_pattern(cfg.pattern)(cfg, ctx, rng), dtype=np.int64)
+        if goals.shape != (self.n, 2):
+            raise ValueError(f"pattern {cfg.pattern!r} returned goals of shape {goals.shape}, expected {(self.n, 2)}")
+        check_layout(goals, self.types, self.safe_distances, cfg.cell_um, allowed, ids, what="goal")
+        return starts, goals
+
+    # ------------------------------------------------------------------ API
+    def reset(self, rng: np.random.Generator) -> TaskStep:
+        """Sample a layout, reset the backend, assign goals; return the first observation."""
+        starts, goals = self._layout(rng)
+        self.step_index = 0
+        self.status[:] = ACTIVE
+        self.cells = starts.copy()
+        self.goal_cells = goals.copy()
+        self.assigned = np.arange(self.n)
+        self.goal_taken[:] = False
+        self.world = self.backend.reset(cell_centres(starts, self.config.cell_um), self.types, rng)
+        assigned = False
+        if self.config.goal_assignment != "off":
+            self._assign()
+            assigned = True
+        zeros = np.zeros(self.n)
+        return self._result(zeros, np.zeros(self.n, bool), (EVENT_NONE,) * self.n, np.zeros(self.n, bool), assigned)
+
+    def step(self, actions: np.ndarray, rng: np.random.Generator) -> TaskStep:
+        """Advance one control period.
+
+        Args:
+            actions: ``(N,)`` ints in ``[0, 9)``; entries of beads that are done are ignored.
+            rng: The env's generator.
+        """
+        cfg = self.config
+        h, w = cfg.grid_shape
+        active = self.status == ACTIVE
+        actions = np.where(active, np.asarray(actions, dtype=np.int64), 0)
+        target = self.cells + self._deltas[actions]
+        inside = (target[:, 0] >= 0) & (target[:, 0] < h) & (target[:, 1] >= 0) & (target[:, 1] < w)
+        tr, tc = np.clip(target[:, 0], 0, h - 1), np.clip(target[:, 1], 0, w - 1)
+        wall = self._wall_margin[self.types, tr, tc]
+        invalid = active & (~inside | wall)
+        target[invalid] = self.cells[invalid]
+        dist_before = self._goal_distance()
+        self.cells = target
+        present = (self.status == ACTIVE) | (self.status == ARRIVED)
+        self.world = self.backend.step(cell_centres(self.cells, cfg.cell_um), rng)
+
+        events = [EVENT_NONE] * self.n
+        failed = np.zeros(self.n, dtype=bool)
+
+        def fail(i: int, kind: str) -> None:
+            if self.status[i] == ACTIVE and not failed[i]:
+                failed[i] = True
+                events[i] = kind
+
+        for ev in self.world.events:
+            fail(ev.bead, EVENT_ESCAPE if ev.kind == "escape" else EVENT_COLLISION)
+            if ev.kind == "collision" and ev.other is not None and ev.other >= 0:
+                fail(ev.other, EVENT_COLLISION)
+        idx = np.flatnonzero(present)
+        pairs = conflict_pairs(cell_centres(self.cells[idx], cfg.cell_um), self.types[idx], self.safe_distances,
+                               mask=active[idx])
+        for a, b in pairs:
+            i, j = int(idx[a]), int(idx[b])
+            fi, fj = self.type_force[self.types[i]], self.type_force[self.types[j]]
+            fail(i, EVENT_ESCAPE if fi <= fj else EVENT_COLLISION)
+            fail(j, EVENT_ESCAPE if fj <= fi else EVENT_COLLISION)
+        blocked = self.occupancy.blocked_maps(self._debris())
+        on_block = blocked[self.types, self.cells[:, 0], self.cells[:, 1]]
+        for i in np.flatnonzero(active & on_block):
+            fail(int(i), EVENT_COLLISION)
+        # arrived beads that the world knocked out of their trap free their goal again
+        lost = (self.status == ARRIVED) & ~self.world.trapped
+        if lost.any():
+            self.goal_taken[self.assigned[lost]] = False
+            self.status[lost] = ESCAPED
+            self.backend.release(np.flatnonzero(lost))
+        fail_idx = np.flatnonzero(failed)
+        for i in fail_idx:
+            self.status[i] = ESCAPED if events[i] == EVENT_ESCAPE else COLLIDED
+        if len(fail_idx):
+            self.backend.release(fail_idx)
+
+        bead_pos = self.world.bead_positions
+        goal_here = self.goal_cells[self.assigned]
+        on_goal = (self.cells == goal_here).all(axis=1)
+        close = np.hypot(*(bead_pos - cell_centres(goal_here, cfg.cell_um)).T) < cfg.arrival_tolerance_um
+        arrived = (self.status == ACTIVE) & on_goal & close
+        self.status[arrived] = ARRIVED
+        self.goal_taken[self.assigned[arrived]] = True
+        for i in np.flatnonzero(arrived):
+            events[i] = EVENT_ARRIVED
+
+        dist_after = self._goal_distance()
+        rw = cfg.rewards
+        rewards = np.where(active, -rw.step_cost + rw.progress * (dist_before - dist_after), 0.0)
+        rewards += rw.arrival * arrived + rw.failure * failed
+        self.step_index += 1
+        assigned = False
+        if cfg.goal_assignment == "periodic" and self.step_index % cfg.assignment_period == 0:
+            self._assign()
+            assigned = True
+        terminated = active & (self.status != ACTIVE)
+        return self._result(rewards, terminated, tuple(events), invalid, assigned)
+
+    # ------------------------------------------------------------------ parts
+    def _goal_distance(self) -> np.ndarray:
+        return np.hypot(*(self.cells - self.goal_cells[self.assigned]).T.astype(np.float64))
+
+    def _debris(self) -> np.ndarray:
+        """``(K, 3)`` free discs: impurities, and beads that float free after failing."""
+        assert self.world is not None
+        parts = [np.column_stack([self.world.debris_positions.reshape(-1, 2), self.world.debris_radii.reshape(-1)])]
+        free = (self.status == ESCAPED) | (self.status == COLLIDED)
+        if free.any():
+            parts.append(np.column_stack([self.world.bead_positions[free], self.type_radii[self.types[free]]]))
+        return np.concatenate(parts, axis=0)
+
+    def _assign(self) -> None:
+        """Kuhn–Munkres within each type over the free goals (eq. 2 costs)."""
+        cfg = self.config
+        active = self.status == ACTIVE
+        debris = self._debris()
+        obst = np.asarray(cfg.obstacle_cells, dtype=np.float64).reshape(-1, 2)
+        for t in range(cfg.n_types):
+            beads = np.flatnonzero(active & (self.types == t))
+            if not len(beads):
+                continue
+            goals = np.flatnonzero((self.types == t) & ~self.goal_taken)
+            others = np.flatnonzero((self.status == ACTIVE) | (self.status == ARRIVED))
+            others_r = self.safe_distances[t, self.types[others]] / cfg.cell_um
+            deb_cells = debris[:, [1, 0]] / cfg.cell_um - 0.5 if len(debris) else np.zeros((0, 2))
+            deb_r = (debris[:, 2] + self.type_radii[t]) / cfg.cell_um if len(debris) else np.zeros(0)
+            obstacles = np.concatenate([deb_cells, obst])
+            obstacle_r = np.concatenate([deb_r, np.full(len(obst), 0.5 + self.type_radii[t] / cfg.cell_um)])
+            cost = np.zeros((len(beads), len(goals)))
+            for k, b in enumerate(beads):
+                keep = others != b
+                cost[k] = assignment_cost(
+                    self.cells[b : b + 1], self.goal_cells[goals], self.cells[others[keep]], others_r[keep],
+                    obstacles, obstacle_r, cfg.detour_discount, cfg.obstacle_weight,
+                )[0]
+            self.assigned[beads] = goals[assign_goals(cost)]
+
+    def _snapshot(self, assigned: bool) -> TaskSnapshot:
+        cfg = self.config
+        assert self.world is not None
+        per_type_goals = tuple(self.goal_cells[self.types == t] for t in range(cfg.n_types))
+        free_goals = tuple(self.goal_cells[(self.types == t) & ~self.goal_taken] for t in range(cfg.n_types))
+        return TaskSnapshot(
+            step=self.step_index,
+            grid_shape=cfg.grid_shape,
+            cell_um=cfg.cell_um,
+            type_names=cfg.type_names,
+            agent_ids=self.agent_ids,
+            agent_types=self.types,
+            cells=self.cells,
+            trap_positions_um=self.world.trap_positions,
+            bead_positions_um=self.world.bead_positions,
+            goals=self.goal_cells[self.assigned],
+            status=self.status,
+            goal_cells=per_type_goals,
+            free_goals=free_goals,
+            obstacle_cells=np.asarray(cfg.obstacle_cells, dtype=np.int64).reshape(-1, 2),
+            debris=self._debris(),
+            safe_distances=self.safe_distances,
+            bead_radii=self.type_radii,
+            assigned_this_step=assigned,
+        )
+
+    def _result(
+        self, rewards: np.ndarray, terminated: np.ndarray, events: tuple[str, ...], invalid: np.ndarray,
+        assigned: bool,
+    ) -> TaskStep:
+        present = (self.status == ACTIVE) | (self.status == ARRIVED)
+        counts = self.occupancy.footprint_counts(self.cells, self.types, present)
+        blocked = self.occupancy.blocked_maps(self._debris())
+        maps, masks = self.occupancy.observe(
+            self.cells, self.types, self.goal_cells[self.assigned], counts, blocked, present
+        )
+        masks[self.status != ACTIVE] = 0
+        masks[self.status != ACTIVE, 0] = 1
+        truncated = self.step_index >= self.config.max_steps
+        return TaskStep(
+            maps=maps,
+            action_mask=masks,
+            rewards=np.asarray(rewards, dtype=np.float64),
+            terminated=np.asarray(terminated, dtype=bool),
+            truncated=bool(truncated),
+            events=events,
+            invalid_action=np.asarray(invalid, dtype=bool),
+            snapshot=self._snapshot(assigned),
+        )
+
+
+__all__ = ["EVENT_ARRIVED", "EVENT_COLLISION", "EVENT_ESCAPE", "EVENT_NONE", "N_ACTIONS", "OETTask", "TaskStep"]
