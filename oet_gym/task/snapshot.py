@@ -76,6 +76,24 @@ class TaskSnapshot:
                     frozen.append(a)
                 object.__setattr__(self, name, tuple(frozen))
 
+    def __eq__(self, other: object) -> bool:
+        """Field-by-field equality (arrays compared by value)."""
+        if not isinstance(other, TaskSnapshot):
+            return NotImplemented
+        for name in self.__dataclass_fields__:
+            a, b = getattr(self, name), getattr(other, name)
+            if isinstance(a, tuple) and a and isinstance(a[0], np.ndarray):
+                if len(a) != len(b) or not all(np.array_equal(x, y) for x, y in zip(a, b, strict=True)):
+                    return False
+            elif isinstance(a, np.ndarray):
+                if not np.array_equal(a, b):
+                    return False
+            elif a != b:
+                return False
+        return True
+
+    __hash__ = None  # type: ignore[assignment]
+
     @property
     def done(self) -> np.ndarray:
         """``(N,)`` True for beads that are no longer active."""

@@ -1,0 +1,56 @@
+"""Pieces shared by the env adapters: spaces, action checks, rendering dispatch."""
+
+from __future__ import annotations
+
+import numbers
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from oet_gym.actions import N_ACTIONS
+from oet_gym.config import OETConfig
+from oet_gym.task.occupancy import N_CHANNELS
+from oet_gym.task.snapshot import TaskSnapshot
+
+
+def observation_dict_space(config: OETConfig) -> spaces.Dict:
+    """The per-agent observation space (see :class:`oet_gym.envs.parallel.OETParallelEnv`)."""
+    h, w = config.grid_shape
+    hi = np.array([h - 1, w - 1], dtype=np.float32)
+    return spaces.Dict(
+        {
+            "maps": spaces.Box(0.0, 1.0, (N_CHANNELS, h, w), np.float32),
+            "position": spaces.Box(np.zeros(2, np.float32), hi, dtype=np.float32),
+            "goal": spaces.Box(np.zeros(2, np.float32), hi, dtype=np.float32),
+            "bead_type": spaces.Discrete(config.n_types),
+            "action_mask": spaces.MultiBinary(N_ACTIONS),
+        }
+    )
+
+
+def check_action(action: Any, who: str) -> int:
+    """Return ``action`` as an int in ``[0, 9)`` or raise ValueError naming ``who``."""
+    value = action
+    if isinstance(value, np.ndarray):
+        if value.shape not in ((), (1,)):
+            raise ValueError(f"action for {who} must be a single integer, got an array of shape {value.shape}")
+        value = value.reshape(()).item()
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        if isinstance(value, numbers.Real) and float(value).is_integer():
+            value = int(value)
+        else:
+            raise ValueError(f"action for {who} must be an integer in [0, {N_ACTIONS}), got {action!r}")
+    value = int(value)
+    if not 0 <= value < N_ACTIONS:
+        raise ValueError(f"action for {who} must be an integer in [0, {N_ACTIONS}), got {value}")
+    return value
+
+
+def render_frame(mode: str, config: OETConfig, snapshot: TaskSnapshot) -> np.ndarray | str:
+    """Dispatch to the renderer of ``mode``."""
+    from oet_gym import render
+
+    if mode == "ansi":
+        return render.render_ansi(snapshot)
+    return render.render_rgb(config, snapshot)

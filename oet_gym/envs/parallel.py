@@ -1,0 +1,215 @@
+"""PettingZoo ``ParallelEnv`` over the OET task: one agent per bead."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+
+from oet_gym.actions import N_ACTIONS
+from oet_gym.backends import make_backend
+from oet_gym.config import OETConfig, make_config
+from oet_gym.envs.common import check_action, observation_dict_space, render_frame
+from oet_gym.task import ACTIVE, OETTask, TaskStep
+from oet_gym.types import AgentID
+
+__all__ = ["OETParallelEnv", "parallel_env"]
+
+
+class OETParallelEnv(ParallelEnv):
+    """Parallel manipulation of heterogeneous beads with optoelectronic tweezers.
+
+    ## Description
+    Beads of several sizes (default 10, 15 and 20 µm polystyrene) sit in ring-shaped
+    virtual electrodes on a grid workspace (default 32 × 32 cells of 10 µm). Each control
+    period (0.5 s) every bead's ring moves by at most one cell, dragging its bead. Beads
+    must reach goals of their type (assigned within each type by periodic Kuhn–Munkres
+    matching) without two rings coming closer than the interaction-safe distance of their
+    pair of types, in which case a bead escapes its trap. This is the task of Zhang et al.,
+    "IHVIN-GAT-based path planning for parallel and independent manipulation of
+    heterogeneous microtargets via OETs" (Sec. II–III).
+
+    ## Agents
+    One per bead, ``f"{type_name}_{j}"`` (``ps10_0`` … ``ps20_5``), fixed per episode in
+    ``possible_agents``. An agent leaves ``agents`` when it terminates (arrival, escape,
+    collision) or is truncated.
+
+    ## Action Space
+    ``Discrete(9)``: ``0 STOP, 1 UP, 2 DOWN, 3 LEFT, 4 RIGHT, 5 UP_LEFT, 6 UP_RIGHT,
+    7 DOWN_LEFT, 8 DOWN_RIGHT`` (:mod:`oet_gym.actions`; UP is row − 1).
+
+    ## Observation Space
+    ``Dict``: ``maps`` float32 ``(3, H, W)`` target-centred channels (own position, goal —
+    projected onto the patch edge when outside —, occupancy with padding 1 and the other
+    beads drawn with the type-pair footprint r_s); ``position`` and ``goal`` float32
+    ``(row, col)``; ``bead_type`` ``Discrete(n_types)``; ``action_mask`` ``MultiBinary(9)``
+    (1 = the move stays in the workspace and enters no occupied cell; STOP always 1). The
+    mask is also in ``infos[agent]["action_mask"]``.
+
+    ## Rewards
+    Per agent and step: ``-step_cost + progress·(cells gained towards the goal)
+    + arrival·[arrived] + failure·[escaped or collided]`` (``RewardConfig``; defaults
+    0.01, 0.1, 1, −1).
+
+    ## Starting State
+    Random feasible starts (pairwise at least r_s apart) unless ``starts_um`` is given;
+    goals from ``pattern`` (default ``"random"``) or ``goals_um``.
+
+    ## Episode End
+    An agent terminates on arrival (it then stays as a fixed obstacle) or on failure;
+    ``infos[agent]["event"]`` is ``"arrived"``, ``"escape"``, ``"collision"`` or ``"none"``.
+    All remaining agents are truncated after ``max_steps`` (default 200).
+
+    ## Arguments
+    ``parallel_env(config=None, render_mode=None, **overrides)``: any :class:`OETConfig`
+    field as a keyword (``bead_counts=(4, 4, 4)``, ``backend="kinematic"``, ``physics={...}``);
+    unknown keys raise ``ValueError``. ``render_mode``: ``"rgb_array"`` or ``"ansi"``.
+
+    ## Version History
+    * v0: initial release.
+    """
+
+    metadata = {  # noqa: RUF012 - PettingZoo convention
+        "name": "oet_v0",
+        "render_modes": ["rgb_array", "ansi"],
+        "render_fps": 4,
+        "is_parallelizable": True,
+    }
+
+    def __init__(self, config: OETConfig | dict[str, Any] | None = None, render_mode: str | None = None,
+                 **overrides: Any) -> None:
+        """Build the env from a config and/or keyword overrides (see the class docstring)."""
+        self.config = make_config(config, **overrides)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode={render_mode!r} is invalid: allowed {self.metadata['render_modes']} or None")
+        self.render_mode = render_mode
+        self.backend = make_backend(self.config)
+        self.task = OETTask(self.config, self.backend)
+        self.possible_agents: list[AgentID] = list(self.config.agent_ids)
+        self.agents: list[AgentID] = []
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        self._obs_space = observation_dict_space(self.config)
+        self._act_space = spaces.Discrete(N_ACTIONS)
+        self._obs_spaces = {a: self._obs_space for a in self.possible_agents}
+        self._act_spaces = {a: self._act_space for a in self.possible_agents}
+        self.observation_spaces = self._obs_spaces
+        self.action_spaces = self._act_spaces
+        self._np_random: np.random.Generator | None = None
+        self._last: TaskStep | None = None
+
+    # ------------------------------------------------------------------ spaces
+    def observation_space(self, agent: AgentID) -> spaces.Space:
+        """The observation space of ``agent`` (the same object every call)."""
+        return self._obs_spaces[agent]
+
+    def action_space(self, agent: AgentID) -> spaces.Space:
+        """The action space of ``agent`` (the same object every call)."""
+        return self._act_spaces[agent]
+
+    @property
+    def np_random(self) -> np.random.Generator:
+        """The env's random generator (seeded on the first ``reset``)."""
+        if self._np_random is None:
+            self._np_random, _ = seeding.np_random()
+        return self._np_random
+
+    # ------------------------------------------------------------------ API
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[dict[AgentID, Any], dict[AgentID, dict[str, Any]]]:
+        """Start an episode; ``seed`` reseeds the env's generator."""
+        if seed is not None or self._np_random is None:
+            self._np_random, _ = seeding.np_random(seed)
+        result = self.task.reset(self.np_random)
+        self._last = result
+        self.agents = list(self.possible_agents)
+        return self._observations(result, self.agents), self._infos(result, self.agents)
+
+    def step(self, actions: dict[AgentID, Any]) -> tuple[
+        dict[AgentID, Any], dict[AgentID, float], dict[AgentID, bool], dict[AgentID, bool],
+        dict[AgentID, dict[str, Any]],
+    ]:
+        """Move every active agent's trap by its action (missing agents STOP).
+
+        Raises:
+            RuntimeError: before ``reset`` or after the episode has ended.
+            ValueError: for an unknown agent id or an invalid action (nothing changes).
+        """
+        if self._last is None:
+            raise RuntimeError("step() called before reset()")
+        if not self.agents:
+            raise RuntimeError("step() called after the episode ended (no agents left); call reset()")
+        if not isinstance(actions, dict):
+            raise ValueError(f"actions must be a dict {{agent_id: action}}, got {type(actions).__name__}")
+        joint = np.zeros(len(self.possible_agents), dtype=np.int64)
+        for agent, action in actions.items():
+            if agent not in self._index:
+                raise ValueError(f"unknown agent id {agent!r}; agents are {self.possible_agents}")
+            joint[self._index[agent]] = check_action(action, agent)
+        acting = list(self.agents)
+        result = self.task.step(joint, self.np_random)
+        self._last = result
+        obs = self._observations(result, acting)
+        infos = self._infos(result, acting)
+        rewards = {a: float(result.rewards[self._index[a]]) for a in acting}
+        terminations = {a: bool(result.terminated[self._index[a]]) for a in acting}
+        truncations = {a: bool(result.truncated and not terminations[a]) for a in acting}
+        status = result.snapshot.status
+        self.agents = [a for a in acting if status[self._index[a]] == ACTIVE and not result.truncated]
+        return obs, rewards, terminations, truncations, infos
+
+    def render(self) -> np.ndarray | str | None:
+        """An RGB frame (``rgb_array``) or a text grid (``ansi``) of the current state."""
+        if self.render_mode is None or self._last is None:
+            return None
+        return render_frame(self.render_mode, self.config, self._last.snapshot)
+
+    def close(self) -> None:
+        """Release the backend."""
+        self.backend.close()
+
+    def state(self) -> np.ndarray:
+        """Global state: ``(N, 3, H, W)`` maps of every bead (target-centred)."""
+        if self._last is None:
+            raise RuntimeError("state() called before reset()")
+        return self._last.maps.copy()
+
+    @property
+    def snapshot(self):  # noqa: ANN201 - TaskSnapshot; kept for debugging, policies use infos
+        """The latest :class:`~oet_gym.task.snapshot.TaskSnapshot` (read-only)."""
+        return None if self._last is None else self._last.snapshot
+
+    # ------------------------------------------------------------------ packing
+    def _observations(self, result: TaskStep, agents: list[AgentID]) -> dict[AgentID, dict[str, Any]]:
+        snap = result.snapshot
+        out = {}
+        for a in agents:
+            i = self._index[a]
+            out[a] = {
+                "maps": result.maps[i],
+                "position": snap.cells[i].astype(np.float32),
+                "goal": snap.goals[i].astype(np.float32),
+                "bead_type": int(snap.agent_types[i]),
+                "action_mask": result.action_mask[i],
+            }
+        return out
+
+    def _infos(self, result: TaskStep, agents: list[AgentID]) -> dict[AgentID, dict[str, Any]]:
+        snap = result.snapshot
+        return {
+            a: {
+                "event": result.events[self._index[a]],
+                "action_mask": result.action_mask[self._index[a]],
+                "invalid_action": bool(result.invalid_action[self._index[a]]),
+                "snapshot": snap,
+            }
+            for a in agents
+        }
+
+
+def parallel_env(config: OETConfig | dict[str, Any] | None = None, render_mode: str | None = None,
+                 **overrides: Any) -> OETParallelEnv:
+    """The PettingZoo ParallelEnv (see :class:`OETParallelEnv`)."""
+    return OETParallelEnv(config, render_mode=render_mode, **overrides)
