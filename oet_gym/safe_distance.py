@@ -106,27 +106,36 @@ def traps_conflict(p: np.ndarray, q: np.ndarray, safe_distance: float) -> bool:
 
 
 def conflict_pairs(
-    positions: np.ndarray, types: np.ndarray, table: np.ndarray, mask: np.ndarray | None = None
+    positions: np.ndarray,
+    types: np.ndarray,
+    table: np.ndarray,
+    mask: np.ndarray | None = None,
+    *,
+    present: np.ndarray | None = None,
+    limit: np.ndarray | None = None,
 ) -> list[tuple[int, int]]:
-    """All pairs ``(i, j)``, ``i < j``, of traps that conflict (vectorised predicate).
+    """All pairs ``(i, j)``, ``i < j``, of traps that conflict (the vectorised predicate).
 
     Args:
         positions: ``(N, 2)`` trap positions in µm (any frame, same units as the table).
         types: ``(N,)`` type index of every trap.
         table: The safe-distance table.
         mask: Optional ``(N,)`` bool: only pairs with at least one True member count.
+        present: Optional ``(N,)`` bool: only traps marked True take part.
+        limit: Optional precomputed ``table[types][:, types]`` (an ``(N, N)`` array).
     """
     positions = np.asarray(positions, dtype=np.float64)
-    n = len(positions)
-    if n < 2:
+    if len(positions) < 2:
         return []
     diff = positions[:, None, :] - positions[None, :, :]
-    dist = np.sqrt((diff**2).sum(-1))
-    limit = table[types[:, None], types[None, :]]
-    bad = np.triu(dist < limit, k=1)
+    dist2 = np.einsum("ijk,ijk->ij", diff, diff)
+    if limit is None:
+        limit = table[types[:, None], types[None, :]]
+    bad = np.triu(dist2 < limit * limit, k=1)
     if mask is not None:
-        m = np.asarray(mask, dtype=bool)
-        bad &= m[:, None] | m[None, :]
+        bad &= mask[:, None] | mask[None, :]
+    if present is not None:
+        bad &= present[:, None] & present[None, :]
     i, j = np.nonzero(bad)
     return list(zip(i.tolist(), j.tolist(), strict=True))
 

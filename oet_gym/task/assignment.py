@@ -34,20 +34,22 @@ def detour_length(offset: np.ndarray, radius: np.ndarray) -> np.ndarray:
 
 
 def _segment_offsets(starts: np.ndarray, ends: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """For segments starts[i]→ends[j] and points k: (position along ∈ ℝ, perpendicular offset).
+    """For segments starts[i]→ends[j] and points k: (position along, perpendicular offset).
 
     Shapes: starts (m, 2), ends (g, 2), points (K, 2) → two (m, g, K) arrays; the position is
-    the projection parameter s (0 at the start, 1 at the end).
+    the projection parameter s (0 at the start, 1 at the end). Degenerate segments (start =
+    end) get offset +inf, so nothing blocks them.
     """
-    d = ends[None, :, :] - starts[:, None, :]  # (m, g, 2)
-    length2 = (d**2).sum(-1)  # (m, g)
-    rel = points[None, None, :, :] - starts[:, None, None, :]  # (m, 1, K, 2)
-    dot = (rel * d[:, :, None, :]).sum(-1)  # (m, g, K)
-    safe_len2 = np.where(length2 > 0, length2, 1.0)[:, :, None]
-    s = dot / safe_len2
-    cross = rel[..., 0] * d[:, :, None, 1] - rel[..., 1] * d[:, :, None, 0]
-    offset = np.abs(cross) / np.sqrt(safe_len2)
-    offset = np.where(length2[:, :, None] > 0, offset, np.inf)
+    d0 = ends[None, :, 0] - starts[:, None, 0]  # (m, g)
+    d1 = ends[None, :, 1] - starts[:, None, 1]
+    r0 = (points[None, :, 0] - starts[:, None, 0])[:, None, :]  # (m, 1, K)
+    r1 = (points[None, :, 1] - starts[:, None, 1])[:, None, :]
+    length2 = d0 * d0 + d1 * d1
+    degenerate = length2 == 0
+    inv_len2 = (1.0 / np.where(degenerate, 1.0, length2))[:, :, None]
+    s = (r0 * d0[:, :, None] + r1 * d1[:, :, None]) * inv_len2
+    offset = np.abs(r0 * d1[:, :, None] - r1 * d0[:, :, None]) * np.sqrt(inv_len2)
+    offset[np.broadcast_to(degenerate[:, :, None], offset.shape)] = np.inf
     return s, offset
 
 
@@ -68,9 +70,10 @@ def assignment_cost(
             fractional).
         goal_cells: ``(g, 2)`` free goals of their type, in cells.
         other_cells: ``(K, 2)`` other beads (any type), in cells.
-        other_radii: ``(K,)`` detour radius R_sys of each other bead, in cells.
+        other_radii: ``(K,)`` or per bead ``(m, K)`` detour radius R_sys of each other bead,
+            in cells.
         obstacle_cells: ``(L, 2)`` impurities, free beads and obstacles, in cells.
-        obstacle_radii: ``(L,)`` their detour radii, in cells.
+        obstacle_radii: ``(L,)`` or ``(m, L)`` their detour radii, in cells.
         discount: γ, the weight of the w-th bead on the line is γ^w.
         obstacle_weight: λ.
     """
@@ -79,7 +82,7 @@ def assignment_cost(
     cost = np.abs(bead_cells[:, None, :] - goal_cells[None, :, :]).sum(-1)
     if len(other_cells) and len(bead_cells) and len(goal_cells):
         s, off = _segment_offsets(bead_cells, goal_cells, np.asarray(other_cells, dtype=np.float64))
-        radii = np.broadcast_to(np.asarray(other_radii, dtype=np.float64), off.shape)
+        radii = _per_bead(other_radii, off.shape)
         blocking = (s > 0.0) & (s < 1.0) & (off < radii)
         order_key = np.where(blocking, s, np.inf)
         rank = np.argsort(np.argsort(order_key, axis=-1, kind="stable"), axis=-1, kind="stable")
@@ -87,10 +90,17 @@ def assignment_cost(
         cost = cost + (weight * detour_length(off, radii)).sum(-1)
     if len(obstacle_cells) and len(bead_cells) and len(goal_cells) and obstacle_weight:
         s, off = _segment_offsets(bead_cells, goal_cells, np.asarray(obstacle_cells, dtype=np.float64))
-        radii = np.broadcast_to(np.asarray(obstacle_radii, dtype=np.float64), off.shape)
+        radii = _per_bead(obstacle_radii, off.shape)
         inside = (s > 0.0) & (s < 1.0)
         cost = cost + obstacle_weight * np.where(inside, detour_length(off, radii), 0.0).sum(-1)
     return cost
+
+
+def _per_bead(radii: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    radii = np.asarray(radii, dtype=np.float64)
+    if radii.ndim == 2:
+        radii = radii[:, None, :]
+    return np.broadcast_to(radii, shape)
 
 
 def assign_goals(cost: np.ndarray) -> np.ndarray:

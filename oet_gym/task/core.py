@@ -98,6 +98,8 @@ class OETTask:
         self._wall_margin = np.stack(
             [wall_margin_mask(float(r), config.cell_um, config.grid_shape) for r in self.type_radii]
         )
+        self._limit = self.safe_distances[self.types][:, self.types]
+        self._obstacle_xy = np.asarray(config.obstacle_cells, dtype=np.float64).reshape(-1, 2)
         self.step_index = 0
         self.status = np.zeros(self.n, dtype=np.int64)
         self.cells = np.zeros((self.n, 2), dtype=np.int64)
@@ -144,7 +146,10 @@ class OETTask:
             self._assign()
             assigned = True
         zeros = np.zeros(self.n)
-        return self._result(zeros, np.zeros(self.n, bool), (EVENT_NONE,) * self.n, np.zeros(self.n, bool), assigned)
+        debris = self._debris()
+        discs = self.occupancy.disc_masks(debris) if len(debris) else None
+        return self._result(zeros, np.zeros(self.n, bool), (EVENT_NONE,) * self.n, np.zeros(self.n, bool), assigned,
+                            debris, discs)
 
     def step(self, actions: np.ndarray, rng: np.random.Generator) -> TaskStep:
         """Advance one control period.
@@ -180,16 +185,15 @@ class OETTask:
             fail(ev.bead, EVENT_ESCAPE if ev.kind == "escape" else EVENT_COLLISION)
             if ev.kind == "collision" and ev.other is not None and ev.other >= 0:
                 fail(ev.other, EVENT_COLLISION)
-        idx = np.flatnonzero(present)
-        pairs = conflict_pairs(cell_centres(self.cells[idx], cfg.cell_um), self.types[idx], self.safe_distances,
-                               mask=active[idx])
-        for a, b in pairs:
-            i, j = int(idx[a]), int(idx[b])
+        for i, j in conflict_pairs(self.cells * cfg.cell_um, self.types, self.safe_distances,
+                                   mask=active, present=present, limit=self._limit):
             fi, fj = self.type_force[self.types[i]], self.type_force[self.types[j]]
             fail(i, EVENT_ESCAPE if fi <= fj else EVENT_COLLISION)
             fail(j, EVENT_ESCAPE if fj <= fi else EVENT_COLLISION)
-        blocked = self.occupancy.blocked_maps(self._debris())
-        on_block = blocked[self.types, self.cells[:, 0], self.cells[:, 1]]
+        debris = self._debris()
+        discs = self.occupancy.disc_masks(debris) if len(debris) else None
+        canvas = self.occupancy.canvas(self.cells, self.types, np.zeros(self.n, dtype=bool), discs)
+        on_block = self.occupancy.blocked_at(canvas, self.cells, self.types)
         for i in np.flatnonzero(active & on_block):
             fail(int(i), EVENT_COLLISION)
         # arrived beads that the world knocked out of their trap free their goal again
@@ -203,6 +207,9 @@ class OETTask:
             self.status[i] = ESCAPED if events[i] == EVENT_ESCAPE else COLLIDED
         if len(fail_idx):
             self.backend.release(fail_idx)
+        if len(fail_idx) or lost.any():
+            debris = self._debris()
+            discs = self.occupancy.disc_masks(debris)
 
         bead_pos = self.world.bead_positions
         goal_here = self.goal_cells[self.assigned]
@@ -224,7 +231,7 @@ class OETTask:
             self._assign()
             assigned = True
         terminated = active & (self.status != ACTIVE)
-        return self._result(rewards, terminated, tuple(events), invalid, assigned)
+        return self._result(rewards, terminated, tuple(events), invalid, assigned, debris, discs)
 
     # ------------------------------------------------------------------ parts
     def _goal_distance(self) -> np.ndarray:
@@ -244,28 +251,26 @@ class OETTask:
         cfg = self.config
         active = self.status == ACTIVE
         debris = self._debris()
-        obst = np.asarray(cfg.obstacle_cells, dtype=np.float64).reshape(-1, 2)
+        obstacles = np.concatenate([debris[:, [1, 0]] / cfg.cell_um - 0.5, self._obstacle_xy])
+        others = np.flatnonzero((self.status == ACTIVE) | (self.status == ARRIVED))
         for t in range(cfg.n_types):
             beads = np.flatnonzero(active & (self.types == t))
             if not len(beads):
                 continue
             goals = np.flatnonzero((self.types == t) & ~self.goal_taken)
-            others = np.flatnonzero((self.status == ACTIVE) | (self.status == ARRIVED))
-            others_r = self.safe_distances[t, self.types[others]] / cfg.cell_um
-            deb_cells = debris[:, [1, 0]] / cfg.cell_um - 0.5 if len(debris) else np.zeros((0, 2))
-            deb_r = (debris[:, 2] + self.type_radii[t]) / cfg.cell_um if len(debris) else np.zeros(0)
-            obstacles = np.concatenate([deb_cells, obst])
-            obstacle_r = np.concatenate([deb_r, np.full(len(obst), 0.5 + self.type_radii[t] / cfg.cell_um)])
-            cost = np.zeros((len(beads), len(goals)))
-            for k, b in enumerate(beads):
-                keep = others != b
-                cost[k] = assignment_cost(
-                    self.cells[b : b + 1], self.goal_cells[goals], self.cells[others[keep]], others_r[keep],
-                    obstacles, obstacle_r, cfg.detour_discount, cfg.obstacle_weight,
-                )[0]
+            r_t = self.type_radii[t]
+            obstacle_r = np.concatenate(
+                [(debris[:, 2] + r_t) / cfg.cell_um, np.full(len(self._obstacle_xy), 0.5 + r_t / cfg.cell_um)]
+            )
+            # A bead is at the start of its own segments, where it never counts as blocking.
+            cost = assignment_cost(
+                self.cells[beads], self.goal_cells[goals], self.cells[others],
+                self.safe_distances[t, self.types[others]] / cfg.cell_um,
+                obstacles, obstacle_r, cfg.detour_discount, cfg.obstacle_weight,
+            )
             self.assigned[beads] = goals[assign_goals(cost)]
 
-    def _snapshot(self, assigned: bool) -> TaskSnapshot:
+    def _snapshot(self, assigned: bool, goals: np.ndarray, debris: np.ndarray) -> TaskSnapshot:
         cfg = self.config
         assert self.world is not None
         per_type_goals = tuple(self.goal_cells[self.types == t] for t in range(cfg.n_types))
@@ -280,12 +285,12 @@ class OETTask:
             cells=self.cells,
             trap_positions_um=self.world.trap_positions,
             bead_positions_um=self.world.bead_positions,
-            goals=self.goal_cells[self.assigned],
+            goals=goals,
             status=self.status,
             goal_cells=per_type_goals,
             free_goals=free_goals,
             obstacle_cells=np.asarray(cfg.obstacle_cells, dtype=np.int64).reshape(-1, 2),
-            debris=self._debris(),
+            debris=debris,
             safe_distances=self.safe_distances,
             bead_radii=self.type_radii,
             assigned_this_step=assigned,
@@ -293,26 +298,24 @@ class OETTask:
 
     def _result(
         self, rewards: np.ndarray, terminated: np.ndarray, events: tuple[str, ...], invalid: np.ndarray,
-        assigned: bool,
+        assigned: bool, debris: np.ndarray, discs: np.ndarray | None,
     ) -> TaskStep:
         present = (self.status == ACTIVE) | (self.status == ARRIVED)
-        counts = self.occupancy.footprint_counts(self.cells, self.types, present)
-        blocked = self.occupancy.blocked_maps(self._debris())
-        maps, masks = self.occupancy.observe(
-            self.cells, self.types, self.goal_cells[self.assigned], counts, blocked, present
-        )
-        masks[self.status != ACTIVE] = 0
-        masks[self.status != ACTIVE, 0] = 1
-        truncated = self.step_index >= self.config.max_steps
+        canvas = self.occupancy.canvas(self.cells, self.types, present, discs)
+        goals = self.goal_cells[self.assigned]
+        maps, masks = self.occupancy.observe(canvas, self.cells, self.types, goals, present)
+        done = self.status != ACTIVE
+        masks[done] = 0
+        masks[done, 0] = 1
         return TaskStep(
             maps=maps,
             action_mask=masks,
             rewards=np.asarray(rewards, dtype=np.float64),
             terminated=np.asarray(terminated, dtype=bool),
-            truncated=bool(truncated),
+            truncated=self.step_index >= self.config.max_steps,
             events=events,
             invalid_action=np.asarray(invalid, dtype=bool),
-            snapshot=self._snapshot(assigned),
+            snapshot=self._snapshot(assigned, goals, debris),
         )
 
 

@@ -35,22 +35,39 @@ def disc_cells_mask(
     centres_um: np.ndarray, radii_um: np.ndarray, cell_um: float, grid_shape: tuple[int, int]
 ) -> np.ndarray:
     """``(H, W)`` bool: cells whose centre lies strictly inside any of the given discs."""
+    return inflated_disc_masks(centres_um, radii_um, np.zeros(1), cell_um, grid_shape)[0]
+
+
+def inflated_disc_masks(
+    centres_um: np.ndarray,
+    radii_um: np.ndarray,
+    inflation_um: np.ndarray,
+    cell_um: float,
+    grid_shape: tuple[int, int],
+) -> np.ndarray:
+    """``(T, H, W)`` bool: cells whose centre is strictly inside a disc grown by ``inflation_um[t]``."""
     rows, cols = grid_shape
-    mask = np.zeros(grid_shape, dtype=bool)
+    inflation_um = np.asarray(inflation_um, dtype=np.float64).reshape(-1)
+    n_t = len(inflation_um)
+    mask = np.zeros(n_t * rows * cols, dtype=bool)
     centres_um = np.asarray(centres_um, dtype=np.float64).reshape(-1, 2)
     radii_um = np.asarray(radii_um, dtype=np.float64).reshape(-1)
-    for (x, y), r in zip(centres_um, radii_um, strict=True):
-        c0 = max(0, int(np.floor((x - r) / cell_um)))
-        c1 = min(cols, int(np.ceil((x + r) / cell_um)) + 1)
-        r0 = max(0, int(np.floor((y - r) / cell_um)))
-        r1 = min(rows, int(np.ceil((y + r) / cell_um)) + 1)
-        if c0 >= c1 or r0 >= r1:
-            continue
-        yy = (np.arange(r0, r1) + 0.5) * cell_um
-        xx = (np.arange(c0, c1) + 0.5) * cell_um
-        inside = (yy[:, None] - y) ** 2 + (xx[None, :] - x) ** 2 < r * r
-        mask[r0:r1, c0:c1] |= inside
-    return mask
+    if not len(radii_um):
+        return mask.reshape(n_t, rows, cols)
+    grown = radii_um[None, :] + inflation_um[:, None]  # (T, K)
+    # Candidate cells: a square window around every disc, all discs and types at once.
+    reach = int(np.ceil(grown.max() / cell_um)) + 1
+    span = np.arange(-reach, reach + 1)
+    rr = np.floor(centres_um[:, 1] / cell_um).astype(np.int64)[:, None, None] + span[None, :, None]
+    cc = np.floor(centres_um[:, 0] / cell_um).astype(np.int64)[:, None, None] + span[None, None, :]
+    dy = (rr + 0.5) * cell_um - centres_um[:, 1, None, None]
+    dx = (cc + 0.5) * cell_um - centres_um[:, 0, None, None]
+    d2 = dx * dx + dy * dy  # (K, S, S)
+    ok = (rr >= 0) & (rr < rows) & (cc >= 0) & (cc < cols)
+    inside = (d2[None] < (grown * grown)[:, :, None, None]) & ok[None]  # (T, K, S, S)
+    flat = (rr * cols + cc)[None] + (np.arange(n_t) * rows * cols)[:, None, None, None]
+    mask[np.broadcast_to(flat, inside.shape)[inside]] = True
+    return mask.reshape(n_t, rows, cols)
 
 
 def wall_margin_mask(bead_radius_um: float, cell_um: float, grid_shape: tuple[int, int]) -> np.ndarray:

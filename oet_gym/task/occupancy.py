@@ -20,16 +20,27 @@ import numpy as np
 
 from oet_gym.actions import ACTION_DELTAS
 from oet_gym.safe_distance import footprint_offsets
-from oet_gym.task.grid import disc_cells_mask, wall_margin_mask
+from oet_gym.task.grid import inflated_disc_masks, wall_margin_mask
 
 #: Observation channels.
 CH_POSITION, CH_GOAL, CH_OCCUPANCY = 0, 1, 2
 N_CHANNELS = 3
 
 
+#: Value added to the occupancy canvas for blocked cells (padding, obstacles, wall
+#: margins, inflated impurities); footprint counts never reach it.
+BLOCKED = 1 << 20
+
+
 @dataclass
 class OccupancyModel:
-    """Precomputed footprints for one config; builds maps and observations per step.
+    """Precomputed footprints for one config; builds occupancy canvases and observations.
+
+    The occupancy of every type lives on one padded integer canvas ``(T, Hc, Wc)``: the
+    workspace at offset ``(pad_r, pad_c)``, footprint counts of the traps inside, and
+    ``BLOCKED`` on the padding, static obstacles, wall margins and inflated discs. A cell
+    is occupied for type t when its canvas value is > 0 (after removing the bead's own
+    footprint from its own view).
 
     Attributes:
         grid_shape: ``(H, W)``.
@@ -52,6 +63,18 @@ class OccupancyModel:
             [footprint_offsets(float(self.safe_distances[t, u]), self.cell_um) for u in range(n_types)]
             for t in range(n_types)
         ]
+        reach = max(int(np.abs(o).max(initial=0)) for row in self.offsets for o in row)
+        self.pad_r = max(h // 2, reach + 1)
+        self.pad_c = max(w // 2, reach + 1)
+        hc, wc = h + 2 * self.pad_r, w + 2 * self.pad_c
+        self.canvas_shape = (n_types, hc, wc)
+        size = hc * wc
+        #: Per type u: flat canvas offsets of a type-u trap's footprint on every type's layer.
+        self._stamp = [
+            np.concatenate([t * size + self.offsets[t][u][:, 0] * wc + self.offsets[t][u][:, 1]
+                            for t in range(n_types)])
+            for u in range(n_types)
+        ]
         static = np.zeros(self.grid_shape, dtype=bool)
         if len(self.obstacle_cells):
             static[self.obstacle_cells[:, 0], self.obstacle_cells[:, 1]] = True
@@ -59,96 +82,104 @@ class OccupancyModel:
         self.static = np.stack(
             [static | wall_margin_mask(float(r), self.cell_um, self.grid_shape) for r in self.bead_radii]
         )
-        #: Per type: the own footprint, drawn at the patch centre, to subtract from counts.
-        self.own_stamp = np.zeros((n_types, h, w), dtype=np.int16)
+        self._static_canvas = np.full(self.canvas_shape, BLOCKED, dtype=np.int32)
+        self._static_canvas[:, self.pad_r : self.pad_r + h, self.pad_c : self.pad_c + w] = self.static * BLOCKED
+        #: Per type: the own footprint drawn around the patch centre, to remove from a view.
+        self.own_stamp = np.zeros((n_types, h, w), dtype=np.int64)
         for t in range(n_types):
             off = self.offsets[t][t]
             rr, cc = off[:, 0] + h // 2, off[:, 1] + w // 2
             ok = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
             self.own_stamp[t, rr[ok], cc[ok]] = 1
+        #: The own-footprint cells as (type, row, col) index arrays.
+        self._own_cells = np.nonzero(self.own_stamp)
         self._deltas = ACTION_DELTAS
 
-    def footprint_counts(self, cells: np.ndarray, types: np.ndarray, present: np.ndarray) -> np.ndarray:
-        """``(T, H, W)`` int16: for each type t, how many present traps' footprints cover a cell."""
-        h, w = self.grid_shape
-        n_types = len(self.bead_radii)
-        counts = np.zeros((n_types, h * w), dtype=np.int64)
-        for t in range(n_types):
-            flat = []
-            for u in range(n_types):
-                sel = cells[present & (types == u)]
-                if not len(sel):
-                    continue
-                off = self.offsets[t][u]
-                rr = (sel[:, None, 0] + off[None, :, 0]).ravel()
-                cc = (sel[:, None, 1] + off[None, :, 1]).ravel()
-                ok = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
-                flat.append(rr[ok] * w + cc[ok])
-            if flat:
-                counts[t] = np.bincount(np.concatenate(flat), minlength=h * w)
-        return counts.reshape(n_types, h, w).astype(np.int16)
+    def disc_masks(self, discs_um: np.ndarray) -> np.ndarray:
+        """``(T, H, W)`` bool: free discs ``(x, y, radius)`` inflated by each type's radius."""
+        return inflated_disc_masks(discs_um[:, :2], discs_um[:, 2], self.bead_radii, self.cell_um, self.grid_shape)
 
-    def blocked_maps(self, discs_um: np.ndarray) -> np.ndarray:
-        """``(T, H, W)`` bool: static obstacles, wall margins and discs inflated by each radius.
+    def canvas(self, cells: np.ndarray, types: np.ndarray, present: np.ndarray,
+               discs: np.ndarray | None = None) -> np.ndarray:
+        """The ``(T, Hc, Wc)`` occupancy canvas (see the class docstring).
 
         Args:
-            discs_um: ``(K, 3)`` free discs ``(x, y, radius)``: impurities and failed beads.
+            cells: ``(N, 2)`` trap cells.
+            types: ``(N,)`` type indices.
+            present: ``(N,)`` bool, traps that occupy space (active and arrived beads).
+            discs: Optional ``(T, H, W)`` bool from :meth:`disc_masks`.
         """
-        out = self.static.copy()
-        if len(discs_um):
-            for t, r in enumerate(self.bead_radii):
-                out[t] |= disc_cells_mask(discs_um[:, :2], discs_um[:, 2] + r, self.cell_um, self.grid_shape)
+        n_types, hc, wc = self.canvas_shape
+        base = (cells[:, 0] + self.pad_r) * wc + cells[:, 1] + self.pad_c
+        parts = []
+        for u in range(n_types):
+            sel = base[present & (types == u)]
+            if len(sel):
+                parts.append((sel[:, None] + self._stamp[u][None, :]).ravel())
+        out = self._static_canvas.copy()
+        if parts:
+            counts = np.bincount(np.concatenate(parts), minlength=n_types * hc * wc)
+            out += counts.reshape(self.canvas_shape).astype(np.int32, copy=False)
+        if discs is not None:
+            h, w = self.grid_shape
+            out[:, self.pad_r : self.pad_r + h, self.pad_c : self.pad_c + w] += discs * BLOCKED
         return out
+
+    def blocked_at(self, canvas: np.ndarray, cells: np.ndarray, types: np.ndarray) -> np.ndarray:
+        """``(N,)`` bool: the bead's cell is blocked for its type (obstacle, wall, impurity)."""
+        return canvas[types, cells[:, 0] + self.pad_r, cells[:, 1] + self.pad_c] >= BLOCKED
 
     def observe(
         self,
+        canvas: np.ndarray,
         cells: np.ndarray,
         types: np.ndarray,
         goals: np.ndarray,
-        counts: np.ndarray,
-        blocked: np.ndarray,
         counted: np.ndarray,
-        agents: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Target-centred maps and action masks.
+        """Target-centred maps and action masks of every bead.
 
         Args:
+            canvas: Output of :meth:`canvas`.
             cells: ``(N, 2)`` trap cells of all beads.
             types: ``(N,)`` type indices.
             goals: ``(N, 2)`` assigned goal cells.
-            counts: Output of :meth:`footprint_counts`.
-            blocked: Output of :meth:`blocked_maps`.
-            counted: ``(N,)`` bool, True where the bead's own footprint is in ``counts``
-                (and so must be removed from its own map).
-            agents: Indices to observe (default all).
+            counted: ``(N,)`` bool, True where the bead's own footprint is in the canvas
+                (and so must be removed from its own view).
 
         Returns:
-            ``maps`` ``(n, 3, H, W)`` float32 and ``action_mask`` ``(n, 9)`` int8.
+            ``maps`` ``(N, 3, H, W)`` float32 and ``action_mask`` ``(N, 9)`` int8.
         """
         h, w = self.grid_shape
-        idx = np.arange(len(cells)) if agents is None else np.asarray(agents)
-        n = len(idx)
+        n = len(cells)
         maps = np.zeros((n, N_CHANNELS, h, w), dtype=np.float32)
-        masks = np.zeros((n, len(self._deltas)), dtype=np.int8)
         if n == 0:
-            return maps, masks
-        n_types = len(self.bead_radii)
-        canvas = np.ones((n_types, 2 * h, 2 * w), dtype=np.int16)
-        canvas[:, h // 2 : h // 2 + h, w // 2 : w // 2 + w] = counts + blocked.astype(np.int16) * 1000
-        windows = np.lib.stride_tricks.sliding_window_view(canvas, (h, w), axis=(1, 2))
-        sel_cells = cells[idx]
-        sel_types = types[idx]
-        patch = windows[sel_types, sel_cells[:, 0], sel_cells[:, 1]]
-        patch = patch - self.own_stamp[sel_types] * counted[idx][:, None, None].astype(np.int16)
-        occ = patch > 0
+            return maps, np.zeros((0, len(self._deltas)), dtype=np.int8)
+        # Occupied = some footprint or block covers the cell; inside the bead's own footprint
+        # its own trap contributes exactly 1, so there it takes a count above 1.
+        top = cells[:, 0] + self.pad_r - h // 2
+        left = cells[:, 1] + self.pad_c - w // 2
+        positive = canvas > 0
+        s0, s1, s2 = positive.strides
+        windows = np.lib.stride_tricks.as_strided(
+            positive, shape=(positive.shape[0], positive.shape[1] - h + 1, positive.shape[2] - w + 1, h, w),
+            strides=(s0, s1, s2, s1, s2), writeable=False,
+        )
+        occ = windows[types, top, left]
+        own = counted.nonzero()[0]
+        if len(own):
+            st, sr, sc = self._own_cells
+            for t in np.unique(types[own]):
+                k = own[types[own] == t]
+                rr, cc = sr[st == t], sc[st == t]
+                occ[k[:, None], rr[None, :], cc[None, :]] = (
+                    canvas[t, (top[k, None] + rr[None, :]), (left[k, None] + cc[None, :])] > 1
+                )
         maps[:, CH_OCCUPANCY] = occ
         maps[:, CH_POSITION, h // 2, w // 2] = 1.0
-        rel = goals[idx] - sel_cells
-        g_rc = project_to_patch(rel, (h, w))
+        g_rc = project_to_patch(goals - cells, (h, w))
         maps[np.arange(n), CH_GOAL, g_rc[:, 0], g_rc[:, 1]] = 1.0
-        tr = h // 2 + self._deltas[:, 0]
-        tc = w // 2 + self._deltas[:, 1]
-        masks[:] = ~occ[:, tr, tc]
+        masks = (~occ[:, h // 2 + self._deltas[:, 0], w // 2 + self._deltas[:, 1]]).astype(np.int8)
         masks[:, 0] = 1
         return maps, masks
 
@@ -161,15 +192,11 @@ def project_to_patch(rel: np.ndarray, patch_shape: tuple[int, int]) -> np.ndarra
     """
     h, w = patch_shape
     centre = np.array([h // 2, w // 2])
-    lo = -centre
     hi = np.array([h - 1, w - 1]) - centre
     rel = np.asarray(rel, dtype=np.float64).reshape(-1, 2)
-    scale = np.ones(len(rel))
-    for ax in range(2):
-        with np.errstate(divide="ignore", invalid="ignore"):
-            s_hi = np.where(rel[:, ax] > hi[ax], hi[ax] / rel[:, ax], 1.0)
-            s_lo = np.where(rel[:, ax] < lo[ax], lo[ax] / rel[:, ax], 1.0)
-        scale = np.minimum(scale, np.minimum(s_hi, s_lo))
+    # Largest per-axis overshoot ratio: |rel| / bound on the side rel points to (≥ 1 outside).
+    bound = np.where(rel > 0, hi, centre).astype(np.float64)
+    ratio = np.abs(rel) / np.maximum(bound, 1e-12)
+    scale = 1.0 / np.maximum(ratio.max(axis=1), 1.0)
     proj = np.rint(rel * scale[:, None]).astype(np.int64)
-    proj = np.clip(proj, lo, hi)
-    return proj + centre
+    return np.clip(proj, -centre, hi) + centre

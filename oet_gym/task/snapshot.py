@@ -63,18 +63,21 @@ class TaskSnapshot:
     assigned_this_step: bool = False
 
     def __post_init__(self) -> None:
-        for name, value in vars(self).items():
-            if isinstance(value, np.ndarray):
-                arr = np.array(value, copy=True)
+        # Freeze every array (copying those still writeable, so the owner may reuse them).
+        for name in _ARRAY_FIELDS:
+            arr = getattr(self, name)
+            if not isinstance(arr, np.ndarray) or arr.flags.writeable:
+                arr = np.array(arr)
                 arr.setflags(write=False)
                 object.__setattr__(self, name, arr)
-            elif isinstance(value, tuple) and value and isinstance(value[0], np.ndarray):
-                frozen = []
-                for v in value:
-                    a = np.array(v, copy=True)
-                    a.setflags(write=False)
-                    frozen.append(a)
-                object.__setattr__(self, name, tuple(frozen))
+        for name in ("goal_cells", "free_goals"):
+            parts = []
+            for arr in getattr(self, name):
+                if not isinstance(arr, np.ndarray) or arr.flags.writeable:
+                    arr = np.array(arr)
+                    arr.setflags(write=False)
+                parts.append(arr)
+            object.__setattr__(self, name, tuple(parts))
 
     def __eq__(self, other: object) -> bool:
         """Field-by-field equality (arrays compared by value)."""
@@ -118,3 +121,9 @@ class TaskSnapshot:
     def safe_distance(self, i: int, j: int) -> float:
         """r_s between beads ``i`` and ``j`` in µm."""
         return float(self.safe_distances[self.agent_types[i], self.agent_types[j]])
+
+
+_ARRAY_FIELDS = (
+    "agent_types", "cells", "trap_positions_um", "bead_positions_um", "goals", "status",
+    "obstacle_cells", "debris", "safe_distances", "bead_radii",
+)

@@ -1,0 +1,117 @@
+"""Env throughput: env-steps/s and agent-steps/s of the OET parallel env, per backend.
+
+20 beads of three types (7 × ps10, 7 × ps15, 6 × ps20) on the default 32 × 32 workspace;
+actions are drawn uniformly from each agent's action mask (drawing is not timed; only
+``env.step`` and the resets it triggers are). In the same run, POGEMA (16 agents, 32 × 32,
+obstacle density 0.2, random actions) when it can be imported — by this interpreter or by
+the one given with ``--pogema-python`` (POGEMA pins gymnasium 0.28 and numpy < 2, so it
+usually lives in its own virtual environment; ``benchmarks/setup_pogema.sh`` makes one).
+Also the time of one goal assignment for 24 beads (cost matrix included).
+
+    python benchmarks/env_throughput.py [--steps 2000] [--pogema-python /tmp/pogema-venv/bin/python]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+import oet_gym
+
+POGEMA_CODE = r"""
+import json, sys, time
+import numpy as np
+from pogema import GridConfig, pogema_v0
+steps = int(sys.argv[1])
+env = pogema_v0(GridConfig(num_agents=16, size=32, density=0.2, max_episode_steps=256, seed=0))
+env.reset(seed=0)
+rng = np.random.default_rng(0)
+actions = rng.integers(5, size=(steps, 16)).tolist()
+agent_steps = 0
+t0 = time.perf_counter()
+for a in actions:
+    obs, rew, term, trunc, info = env.step(a)
+    agent_steps += 16
+    if all(term) or all(trunc):
+        env.reset()
+dt = time.perf_counter() - t0
+print(json.dumps({"env_steps_per_s": steps / dt, "agent_steps_per_s": agent_steps / dt}))
+"""
+
+
+def bench_oet(backend: str, steps: int, seed: int = 0) -> dict[str, float]:
+    """Time ``steps`` env steps with masked random actions."""
+    env = oet_gym.parallel_env(backend=backend, bead_counts=(7, 7, 6), max_steps=200)
+    obs, infos = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    elapsed = 0.0
+    agent_steps = 0
+    for _ in range(steps):
+        if not env.agents:
+            t0 = time.perf_counter()
+            obs, infos = env.reset()
+            elapsed += time.perf_counter() - t0
+        actions = {a: int(rng.choice(np.flatnonzero(obs[a]["action_mask"]))) for a in env.agents}
+        agent_steps += len(actions)
+        t0 = time.perf_counter()
+        obs, _, _, _, infos = env.step(actions)
+        elapsed += time.perf_counter() - t0
+    env.close()
+    return {"env_steps_per_s": steps / elapsed, "agent_steps_per_s": agent_steps / elapsed,
+            "mean_agents_per_step": agent_steps / steps}
+
+
+def bench_pogema(steps: int, python: str | None) -> dict[str, float] | None:
+    """POGEMA's throughput, from this interpreter or another one."""
+    exe = python or sys.executable
+    out = subprocess.run([exe, "-c", POGEMA_CODE, str(steps)], capture_output=True, text=True)
+    if out.returncode != 0:
+        print(f"POGEMA not measured ({exe}): {out.stderr.strip().splitlines()[-1] if out.stderr else out.returncode}")
+        return None
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def bench_assignment(repeats: int = 200) -> float:
+    """Median ms of one goal assignment (eq. 2 cost matrices + Kuhn–Munkres) for 24 beads."""
+    env = oet_gym.parallel_env(backend="kinematic", bead_counts=(8, 8, 8), disturbances={"impurity_count": 5})
+    env.reset(seed=0)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        env.task._assign()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return float(np.median(times))
+
+
+def main() -> None:
+    """Run the benchmark and print a table."""
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=2000, help="env steps per measurement")
+    parser.add_argument("--pogema-python", default=None, help="interpreter that can import pogema")
+    parser.add_argument("--backends", default="kinematic,physics", help="comma-separated backends")
+    args = parser.parse_args()
+    print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}, "
+          f"numpy {np.__version__}")
+    rows = {}
+    ref = bench_pogema(args.steps, args.pogema_python)
+    for backend in args.backends.split(","):
+        rows[backend] = bench_oet(backend, args.steps)
+    print(f"{'env':28s} {'env-steps/s':>12s} {'agent-steps/s':>14s} {'vs POGEMA':>10s}")
+    if ref is not None:
+        print(f"{'POGEMA (16 agents)':28s} {ref['env_steps_per_s']:12.0f} {ref['agent_steps_per_s']:14.0f} {1.0:10.2f}")
+    for backend, r in rows.items():
+        ratio = r["agent_steps_per_s"] / ref["agent_steps_per_s"] if ref else float("nan")
+        label = f"oet {backend} (20 beads)"
+        print(f"{label:28s} {r['env_steps_per_s']:12.0f} {r['agent_steps_per_s']:14.0f} {ratio:10.2f}"
+              f"   (mean {r['mean_agents_per_step']:.1f} agents/step)")
+    print(f"goal assignment, 24 beads, cost matrix included: {bench_assignment():.3f} ms (median)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,20 @@
+"""oet_agents: policies behind one API, and their evaluation.
+
+>>> from oet_agents import make_policy
+>>> policy = make_policy("greedy")
+"""
+
+from oet_agents.baselines import GreedyPolicy, RandomPolicy
+from oet_agents.metrics import EpisodeMetrics, run_episode
+from oet_agents.policy import BasePolicy, Policy, make_policy, register_policy
+
+__all__ = [
+    "BasePolicy",
+    "EpisodeMetrics",
+    "GreedyPolicy",
+    "Policy",
+    "RandomPolicy",
+    "make_policy",
+    "register_policy",
+    "run_episode",
+]

@@ -1,0 +1,95 @@
+"""The one policy protocol of the project and the policy registry.
+
+Every policy reads only ``(observations, infos)`` — the per-agent observation dicts and the
+infos that carry the read-only :class:`~oet_gym.task.snapshot.TaskSnapshot` — never the env
+object, so the same policy object runs on the simulator and on the rig.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from oet_gym.task.snapshot import TaskSnapshot
+from oet_gym.types import AgentID
+
+__all__ = ["BasePolicy", "Policy", "make_policy", "register_policy"]
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """What every policy offers (DESIGN §3)."""
+
+    def reset(self, seed: int | None = None) -> None:
+        """Forget episode state; reseed the policy's own generator."""
+        ...
+
+    def act(self, observations: Mapping[AgentID, Any], infos: Mapping[AgentID, Mapping[str, Any]]
+            ) -> dict[AgentID, int]:
+        """Choose an action (0–8) for every agent in ``observations``."""
+        ...
+
+
+class BasePolicy(ABC):
+    """Plumbing shared by the policies: seeding, snapshot extraction, output checking.
+
+    Subclasses implement :meth:`_act` over the snapshot and the agents to move.
+    """
+
+    def __init__(self, seed: int | None = None) -> None:
+        """Create the policy with its own generator."""
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Reseed (if ``seed`` is given) and clear episode state."""
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+
+    def act(self, observations: Mapping[AgentID, Any], infos: Mapping[AgentID, Mapping[str, Any]]
+            ) -> dict[AgentID, int]:
+        """Actions for every agent in ``observations``.
+
+        Raises:
+            ValueError: if the infos carry no snapshot.
+        """
+        agents = list(observations)
+        if not agents:
+            return {}
+        try:
+            snapshot = infos[agents[0]]["snapshot"]
+        except (KeyError, TypeError):
+            raise ValueError("infos[agent]['snapshot'] is missing: pass the infos returned by the env") from None
+        masks = {a: np.asarray(infos[a].get("action_mask", observations[a]["action_mask"])) for a in agents}
+        actions = self._act(snapshot, agents, masks)
+        return {a: int(actions[a]) for a in agents}
+
+    @abstractmethod
+    def _act(self, snapshot: TaskSnapshot, agents: list[AgentID], masks: dict[AgentID, np.ndarray]
+             ) -> dict[AgentID, int]:
+        """Choose the actions (see :meth:`act`)."""
+
+
+_REGISTRY: dict[str, Callable[..., Policy]] = {}
+
+
+def register_policy(name: str, factory: Callable[..., Policy]) -> None:
+    """Make ``make_policy(name, **kwargs)`` call ``factory(**kwargs)``."""
+    _REGISTRY[name] = factory
+
+
+def make_policy(name_or_path: str, **kwargs: Any) -> Policy:
+    """Build a policy by registered name (``"greedy"``, ``"random"``, …).
+
+    Raises:
+        ValueError: for an unknown name (the message lists the known ones).
+    """
+    from oet_agents import baselines  # noqa: F401 - registers the built-in policies
+
+    try:
+        factory = _REGISTRY[name_or_path]
+    except KeyError:
+        raise ValueError(f"unknown policy {name_or_path!r}: known policies are {sorted(_REGISTRY)}") from None
+    return factory(**kwargs)
