@@ -29,8 +29,13 @@ def observation_dict_space(config: OETConfig) -> spaces.Dict:
     )
 
 
+_FAST_INT = (int, np.int64, np.int32)
+
+
 def check_action(action: Any, who: str) -> int:
     """Return ``action`` as an int in ``[0, 9)`` or raise ValueError naming ``who``."""
+    if type(action) in _FAST_INT and 0 <= action < N_ACTIONS:
+        return int(action)
     value = action
     if isinstance(value, np.ndarray):
         if value.shape not in ((), (1,)):

@@ -99,6 +99,10 @@ class OETTask:
             [wall_margin_mask(float(r), config.cell_um, config.grid_shape) for r in self.type_radii]
         )
         self._limit = self.safe_distances[self.types][:, self.types]
+        self._obstacle_cells = np.asarray(config.obstacle_cells, dtype=np.int64).reshape(-1, 2)
+        self._obstacle_cells.setflags(write=False)
+        self._goal_cells_by_type: tuple[np.ndarray, ...] = ()
+        self._free_goals_cache: tuple[bytes, tuple[np.ndarray, ...]] = (b"", ())
         self._obstacle_xy = np.asarray(config.obstacle_cells, dtype=np.float64).reshape(-1, 2)
         self.step_index = 0
         self.status = np.zeros(self.n, dtype=np.int64)
@@ -140,6 +144,8 @@ class OETTask:
         self.goal_cells = goals.copy()
         self.assigned = np.arange(self.n)
         self.goal_taken[:] = False
+        self._goal_cells_by_type = _frozen_tuple(goals[self.types == t] for t in range(self.config.n_types))
+        self._free_goals_cache = (b"", ())
         self.world = self.backend.reset(cell_centres(starts, self.config.cell_um), self.types, rng)
         assigned = False
         if self.config.goal_assignment != "off":
@@ -192,10 +198,11 @@ class OETTask:
             fail(j, EVENT_ESCAPE if fj <= fi else EVENT_COLLISION)
         debris = self._debris()
         discs = self.occupancy.disc_masks(debris) if len(debris) else None
-        canvas = self.occupancy.canvas(self.cells, self.types, np.zeros(self.n, dtype=bool), discs)
-        on_block = self.occupancy.blocked_at(canvas, self.cells, self.types)
-        for i in np.flatnonzero(active & on_block):
-            fail(int(i), EVENT_COLLISION)
+        if discs is not None or len(self._obstacle_cells):
+            canvas = self.occupancy.canvas(self.cells, self.types, np.zeros(self.n, dtype=bool), discs)
+            on_block = self.occupancy.blocked_at(canvas, self.cells, self.types)
+            for i in np.flatnonzero(active & on_block):
+                fail(int(i), EVENT_COLLISION)
         # arrived beads that the world knocked out of their trap free their goal again
         lost = (self.status == ARRIVED) & ~self.world.trapped
         if lost.any():
@@ -273,8 +280,11 @@ class OETTask:
     def _snapshot(self, assigned: bool, goals: np.ndarray, debris: np.ndarray) -> TaskSnapshot:
         cfg = self.config
         assert self.world is not None
-        per_type_goals = tuple(self.goal_cells[self.types == t] for t in range(cfg.n_types))
-        free_goals = tuple(self.goal_cells[(self.types == t) & ~self.goal_taken] for t in range(cfg.n_types))
+        taken = self.goal_taken.tobytes()
+        if self._free_goals_cache[0] != taken:
+            self._free_goals_cache = (taken, _frozen_tuple(
+                self.goal_cells[(self.types == t) & ~self.goal_taken] for t in range(cfg.n_types)
+            ))
         return TaskSnapshot(
             step=self.step_index,
             grid_shape=cfg.grid_shape,
@@ -286,10 +296,10 @@ class OETTask:
             trap_positions_um=self.world.trap_positions,
             bead_positions_um=self.world.bead_positions,
             goals=goals,
-            status=self.status,
-            goal_cells=per_type_goals,
-            free_goals=free_goals,
-            obstacle_cells=np.asarray(cfg.obstacle_cells, dtype=np.int64).reshape(-1, 2),
+            status=self.status.copy(),
+            goal_cells=self._goal_cells_by_type,
+            free_goals=self._free_goals_cache[1],
+            obstacle_cells=self._obstacle_cells,
             debris=debris,
             safe_distances=self.safe_distances,
             bead_radii=self.type_radii,
@@ -317,6 +327,15 @@ class OETTask:
             invalid_action=np.asarray(invalid, dtype=bool),
             snapshot=self._snapshot(assigned, goals, debris),
         )
+
+
+def _frozen_tuple(arrays: object) -> tuple[np.ndarray, ...]:
+    out = []
+    for a in arrays:  # type: ignore[attr-defined]
+        a = np.array(a)
+        a.setflags(write=False)
+        out.append(a)
+    return tuple(out)
 
 
 __all__ = ["EVENT_ARRIVED", "EVENT_COLLISION", "EVENT_ESCAPE", "EVENT_NONE", "N_ACTIONS", "OETTask", "TaskStep"]
