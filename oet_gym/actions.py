@@ -108,14 +108,29 @@ def dihedral_action_permutations() -> np.ndarray:
     return _permutations()
 
 
-def transform_grid(grid: np.ndarray, g: int) -> np.ndarray:
+def transform_grid(grid: np.ndarray, g: int, fill: float = 0.0) -> np.ndarray:
     """Apply dihedral symmetry ``g`` to the last two (row, col) axes of a square ``grid``.
 
-    Consistent with :func:`dihedral_action_permutations`: a bead at offset ``delta`` from
-    the centre of the grid ends up at offset ``DIHEDRAL_MATRICES[g] @ delta``.
+    The rotation centre is the cell ``(H // 2, W // 2)`` — where observations put the agent —
+    so a cell at offset ``delta`` from it ends up at offset ``DIHEDRAL_MATRICES[g] @ delta``,
+    consistent with :func:`dihedral_action_permutations`. For even sizes that centre is not
+    the geometric one: the row and column that rotate in from outside the grid get ``fill``
+    (use 1 for occupancy maps, whose outside is occupied) and the ones that rotate out are
+    lost.
+
+    Raises:
+        ValueError: for ``g`` outside 0..7 or a grid that is not square.
     """
     if not 0 <= g < 8:
         raise ValueError(f"symmetry index g={g} is outside 0..7")
+    h, w = grid.shape[-2:]
+    if h != w:
+        raise ValueError(f"transform_grid needs a square grid, got {h}x{w}")
+    if h % 2 == 0:
+        # Grow to odd size (one row/col after the end) so (h//2, w//2) is the exact centre.
+        pad = [(0, 0)] * (grid.ndim - 2) + [(0, 1), (0, 1)]
+        grown = np.pad(grid, pad, constant_values=fill)
+        return transform_grid(grown, g, fill)[..., :h, :w]
     out = grid
     # np.rot90 with k=1 sends (row, col) to (W-1-col, row): delta -> (-dc, dr), our `rot`.
     out = np.rot90(out, k=g % 4, axes=(-2, -1))

@@ -442,6 +442,16 @@ class OETConfig:
 
     def _check_capacity(self) -> None:
         """Reject configs whose beads cannot fit at their safe distances (area estimate)."""
+        for bead, n in zip(self.bead_types, self.bead_counts, strict=True):
+            for side, cells in zip(self.workspace_um[::-1], self.grid_shape, strict=True):
+                centres = [(k + 0.5) * self.cell_um for k in range(cells)]
+                if n and not any(bead.radius_um <= c <= side - bead.radius_um for c in centres):
+                    _fail(
+                        f"bead_types[{bead.name}].diameter_um",
+                        bead.diameter_um,
+                        f"a bead whose centre fits on a cell centre at least its radius from the "
+                        f"walls of the {self.workspace_um[0]:g}×{self.workspace_um[1]:g} µm workspace",
+                    )
         # Random close packing of discs covers ≈ 0.55 of the plane; discs of diameter r_s.
         from oet_gym.safe_distance import resolve_safe_distances
 
@@ -518,12 +528,19 @@ def _build(cls: type, data: Mapping[str, Any], where: str) -> Any:
         return data
     if not isinstance(data, Mapping):
         _fail(where, data, f"a mapping of {cls.__name__} fields")
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
+    fields = dataclasses.fields(cls)
+    names = {f.name for f in fields}
+    unknown = sorted(set(data) - names, key=repr)
     if unknown:
         raise ValueError(
             f"unknown {where} key(s) {unknown}: allowed keys are {sorted(names)}"
         )
+    required = [
+        f.name for f in fields
+        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING and f.name not in data
+    ]
+    if required:
+        raise ValueError(f"{where} is missing the required key(s) {required}")
     return cls(**{k: _tuplify(v) for k, v in data.items()})
 
 
@@ -547,9 +564,12 @@ def make_config(config: OETConfig | Mapping[str, Any] | None = None, **overrides
     if config is not None and not isinstance(config, OETConfig | Mapping):
         _fail("config", config, "an OETConfig, a mapping or None")
     data: dict[str, Any] = dict(config) if isinstance(config, Mapping) else {}
-    data.update(overrides)
+    for key, value in overrides.items():
+        if key in _NESTED and isinstance(value, Mapping) and isinstance(data.get(key), Mapping):
+            value = {**data[key], **value}  # a section given twice: later keys win, others stay
+        data[key] = value
     names = {f.name for f in dataclasses.fields(OETConfig)}
-    unknown = sorted(set(data) - names)
+    unknown = sorted(set(data) - names, key=repr)
     if unknown:
         raise ValueError(f"unknown config key(s) {unknown}: allowed keys are {sorted(names)}")
     changes: dict[str, Any] = {}

@@ -165,9 +165,15 @@ def test_transform_grid_maps_relative_offsets_by_m(g, n):
         grid = np.zeros((n, n), dtype=np.int64)
         grid[tuple(p)] = 1
         grid[tuple(q)] = 2
+        c = np.array([n // 2, n // 2])
+        # the rotation centre is (n//2, n//2): on even grids some cells rotate out of the grid
+        if not all(((c + DIHEDRAL_MATRICES[g] @ (x - c)) >= 0).all() and ((c + DIHEDRAL_MATRICES[g] @ (x - c)) < n).all()
+                   for x in (p, q)):
+            continue
         out = transform_grid(grid, g)
         p2, q2 = np.argwhere(out == 1)[0], np.argwhere(out == 2)[0]
         np.testing.assert_array_equal(q2 - p2, DIHEDRAL_MATRICES[g] @ (q - p))
+        np.testing.assert_array_equal(p2 - c, DIHEDRAL_MATRICES[g] @ (p - c))
 
 
 @pytest.mark.parametrize("g", range(8))
@@ -209,10 +215,6 @@ def test_transform_grid_keeps_an_odd_observation_centred(g):
     assert where_one(out[0]) == (h // 2, w // 2)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: transform_grid rotates about the geometric centre ((H-1)/2, (W-1)/2), but observation "
-    "patches put the agent at (H//2, W//2); for even patch sizes (the default 32x32) an augmented "
-    "observation has its agent one cell off-centre"))
 def test_transform_grid_keeps_an_even_observation_centred():
     h = w = 8
     patch = np.zeros((3, h, w), dtype=np.float32)

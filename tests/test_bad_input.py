@@ -100,9 +100,6 @@ def test_integer_like_actions_are_accepted(ok):
     assert_steps_equal(env.step({**good, AGENT: ok}), twin.step({**good, AGENT: 4}))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: check_action rejects np.bool_ but accepts Python bools (True → 1, False → 0): its "
-    "isinstance(value, bool) test falls through to the integer-valued-Real branch"))
 @pytest.mark.parametrize("bad", [True, False])
 def test_bool_action_is_refused(bad):
     env, _, _, _ = twins()
@@ -174,9 +171,6 @@ def test_oet_v0_out_of_range_entry_names_the_bead(bad_index, bad):
     assert env.unwrapped.config.agent_ids[bad_index] in str(err.value)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: OETEnv.step builds np.asarray(action) first, so one string entry turns the whole "
-    "array into strings; the error then blames bead 0 and its value '1' instead of ps20_1 / 'x'"))
 def test_oet_v0_error_names_the_right_bead_for_a_mixed_type_action():
     env = gymnasium.make("OET-v0", **SMALL)
     env.reset(seed=3)
@@ -227,17 +221,11 @@ def test_unknown_bead_type_key():
                             safe_distances=((20.0,),))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: a bead type mapping without a required field raises TypeError from "
-    "BeadType.__init__ instead of a ValueError naming the missing field"))
 def test_bead_type_missing_field():
     with pytest.raises(ValueError, match="diameter_um"):
         oet_gym.make_config(bead_types=[{"name": "x"}], bead_counts=(1,), safe_distances=((20.0,),))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: make_config sorts the unknown keys, so a mapping with a non-str key beside a str "
-    "key raises TypeError ('<' not supported between str and int) instead of ValueError"))
 @pytest.mark.parametrize("where", ["top", "physics"])
 def test_unknown_non_string_key(where):
     data = {1: 2, "bogus": 3}
@@ -394,9 +382,6 @@ def test_section_mapping_replaces_only_the_keys_it_names():
     assert cfg2.rewards.arrival == 4.0 and cfg2.rewards.step_cost == 0.5
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: make_config(mapping, **overrides) does data.update(overrides), so a section mapping in "
-    "the keywords replaces the mapping's section wholesale: the mapping's rewards.arrival is lost"))
 def test_section_in_mapping_and_keywords_merge():
     cfg = oet_gym.make_config({**SMALL, "rewards": {"arrival": 4.0}}, rewards={"step_cost": 0.5})
     assert cfg.rewards.arrival == 4.0 and cfg.rewards.step_cost == 0.5

@@ -928,10 +928,6 @@ def test_occupancy_and_mask_match_brute_force_with_impurities():
     assert seen_debris
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: impurities are spawned uniformly at reset without regard to the beads, so a bead often "
-    "starts inside an impurity's inflated disc (its own cell occupied) and dies by 'collision' "
-    "on step 1 even if it stops (≈ half of the episodes with 9 beads, 5 impurities, 16×16)"))
 def test_no_bead_starts_inside_an_impurity():
     env = oet_gym.parallel_env(backend="kinematic", safe_distances=R_S,
                                bead_counts=(3, 3, 3), grid_shape=(16, 16),
@@ -942,7 +938,8 @@ def test_no_bead_starts_inside_an_impurity():
         obs, _ = env.reset(seed=seed)
         assert not any(o["maps"][2][h // 2, w // 2] for o in obs.values()), seed
         _, _, _, _, infos = env.step({a: int(Action.STOP) for a in env.agents})
-        assert all(i["event"] == "none" for i in infos.values()), seed
+        # a bead may start on its goal and arrive; none may collide
+        assert all(i["event"] in ("none", "arrived") for i in infos.values()), seed
 
 
 def test_a_drifting_impurity_reaching_a_bead_is_a_collision():

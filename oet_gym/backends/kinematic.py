@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from oet_gym.backends.base import BackendState
+from oet_gym.backends.debris import spawn_impurities
 from oet_gym.config import OETConfig
 
 __all__ = ["KinematicBackend"]
@@ -44,16 +45,8 @@ class KinematicBackend:
         self._beads = bead_positions.copy()
         self._on = np.ones(len(bead_positions), dtype=bool)
         self._time = 0.0
-        d = self.config.disturbances
-        k = d.impurity_count
-        w, h = self.config.workspace_um
-        self._debris_r = rng.uniform(*d.impurity_radius_um, size=k)
-        self._debris = np.column_stack(
-            [rng.uniform(self._debris_r, w - self._debris_r), rng.uniform(self._debris_r, h - self._debris_r)]
-        ) if k else np.zeros((0, 2))
-        speed = rng.uniform(*d.impurity_drift_um_s, size=k)
-        ang = rng.uniform(0.0, 2.0 * np.pi, size=k)
-        self._debris_v = np.column_stack([speed * np.cos(ang), speed * np.sin(ang)]) if k else np.zeros((0, 2))
+        imp = spawn_impurities(self.config, bead_positions, self._radii[self._types], rng)
+        self._debris, self._debris_r, self._debris_v = imp.positions.copy(), imp.radii, imp.velocities.copy()
         self._noise(rng)
         return self._state(())
 

@@ -41,7 +41,9 @@ def check_action(action: Any, who: str) -> int:
         if value.shape not in ((), (1,)):
             raise ValueError(f"action for {who} must be a single integer, got an array of shape {value.shape}")
         value = value.reshape(()).item()
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+    if isinstance(value, bool | np.bool_):
+        raise ValueError(f"action for {who} must be an integer in [0, {N_ACTIONS}), got the bool {action!r}")
+    if not isinstance(value, numbers.Integral):
         if isinstance(value, numbers.Real) and float(value).is_integer():
             value = int(value)
         else:

@@ -122,11 +122,16 @@ class OETEnv(_TaskEnv):
             ValueError: for an action of the wrong shape or out of range (nothing changes).
         """
         self._check_running()
-        arr = np.asarray(action)
         n = self.config.n_beads
-        if arr.shape != (n,):
-            raise ValueError(f"action must have shape ({n},) (one per bead), got {arr.shape}")
-        joint = np.array([check_action(a, self.config.agent_ids[i]) for i, a in enumerate(arr.tolist())])
+        if isinstance(action, np.ndarray):
+            shape, items = action.shape, list(action.reshape(-1)) if action.ndim == 1 else []
+        elif isinstance(action, list | tuple):
+            shape, items = (len(action),), list(action)
+        else:
+            raise ValueError(f"action must have shape ({n},) (one int per bead), got {type(action).__name__} {action!r}")
+        if shape != (n,):
+            raise ValueError(f"action must have shape ({n},) (one per bead), got {shape}")
+        joint = np.array([check_action(a, self.config.agent_ids[i]) for i, a in enumerate(items)], dtype=np.int64)
         result = self.task.step(joint, self.np_random)
         self._last = result
         active = result.snapshot.status == ACTIVE
