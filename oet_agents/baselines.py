@@ -6,6 +6,7 @@ import numpy as np
 
 from oet_agents.policy import BasePolicy, register_policy
 from oet_gym.actions import ACTION_DELTAS
+from oet_gym.safe_distance import min_distance_during_moves
 from oet_gym.task.snapshot import ACTIVE, ARRIVED, TaskSnapshot
 from oet_gym.types import AgentID
 
@@ -25,10 +26,11 @@ class GreedyPolicy(BasePolicy):
 
     Beads decide one after another, closest to its goal first; a move is rejected if the
     trap would come closer than the safe distance to a trap already decided this step or
-    to a trap that has not decided yet (at its current cell). Ties are broken at random
-    from the policy's generator, and a bead that is blocked away from its goal takes a
-    random safe move with probability ``jitter`` (to break some deadlocks). It is no planner
-    — the baseline the expert issue replaces.
+    to a trap that has not decided yet (at its current cell), at any moment of the moves
+    (crossings included). Ties are broken at random from the policy's generator, and a
+    bead that is blocked away from its goal takes a random safe move with probability
+    ``jitter`` (to break some deadlocks). It is no planner — the baseline the expert issue
+    replaces.
     """
 
     def __init__(self, seed: int | None = None, jitter: float = 0.3) -> None:
@@ -57,7 +59,10 @@ class GreedyPolicy(BasePolicy):
             safe = []
             for a in self.rng.permutation(allowed):
                 target = snapshot.cells[i] + ACTION_DELTAS[a]
-                if len(others) and (np.hypot(*(planned[others] - target).T) < limit).any():
+                if len(others) and (
+                    min_distance_during_moves(snapshot.cells[i], target, snapshot.cells[others], planned[others])
+                    < limit
+                ).any():
                     continue
                 safe.append(int(a))
                 cost = float(np.hypot(*(target - snapshot.goals[i])))

@@ -25,6 +25,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "conflict_pairs",
+    "min_distance_during_moves",
     "footprint_offsets",
     "geometric_safe_distances",
     "load_shipped_table",
@@ -105,33 +106,61 @@ def traps_conflict(p: np.ndarray, q: np.ndarray, safe_distance: float) -> bool:
     return bool(math.hypot(float(d[0]), float(d[1])) < safe_distance)
 
 
+def min_distance_during_moves(
+    start_a: np.ndarray, end_a: np.ndarray, start_b: np.ndarray, end_b: np.ndarray
+) -> np.ndarray:
+    """Smallest distance between traps moving linearly over the same period.
+
+    Trap a goes from ``start_a`` to ``end_a`` while trap b goes from ``start_b`` to
+    ``end_b``, both at constant speed over one control period (as every backend moves
+    them). Arrays broadcast against each other; the last axis is (x, y).
+    """
+    r0 = np.asarray(start_a, dtype=np.float64) - np.asarray(start_b, dtype=np.float64)
+    v = (np.asarray(end_a, dtype=np.float64) - start_a) - (np.asarray(end_b, dtype=np.float64) - start_b)
+    vv = (v * v).sum(-1)
+    t = np.clip(-(r0 * v).sum(-1) / np.where(vv > 0, vv, 1.0), 0.0, 1.0)
+    closest = r0 + t[..., None] * v
+    return np.sqrt((closest * closest).sum(-1))
+
+
 def conflict_pairs(
     positions: np.ndarray,
     types: np.ndarray,
     table: np.ndarray,
     mask: np.ndarray | None = None,
     *,
+    end: np.ndarray | None = None,
     present: np.ndarray | None = None,
     limit: np.ndarray | None = None,
 ) -> list[tuple[int, int]]:
     """All pairs ``(i, j)``, ``i < j``, of traps that conflict (the vectorised predicate).
+
+    Without ``end`` the traps stand at ``positions``; with ``end`` they move linearly from
+    ``positions`` to ``end`` over one period and conflict if they come closer than the safe
+    distance at any moment of the move (a crossing of two diagonal moves included).
 
     Args:
         positions: ``(N, 2)`` trap positions in µm (any frame, same units as the table).
         types: ``(N,)`` type index of every trap.
         table: The safe-distance table.
         mask: Optional ``(N,)`` bool: only pairs with at least one True member count.
+        end: Optional ``(N, 2)`` positions at the end of the move.
         present: Optional ``(N,)`` bool: only traps marked True take part.
         limit: Optional precomputed ``table[types][:, types]`` (an ``(N, N)`` array).
     """
     positions = np.asarray(positions, dtype=np.float64)
     if len(positions) < 2:
         return []
-    diff = positions[:, None, :] - positions[None, :, :]
-    dist2 = np.einsum("ijk,ijk->ij", diff, diff)
     if limit is None:
         limit = table[types[:, None], types[None, :]]
-    bad = np.triu(dist2 < limit * limit, k=1)
+    if end is None:
+        diff = positions[:, None, :] - positions[None, :, :]
+        bad = np.einsum("ijk,ijk->ij", diff, diff) < limit * limit
+    else:
+        end = np.asarray(end, dtype=np.float64)
+        dist = min_distance_during_moves(positions[:, None], end[:, None], positions[None, :], end[None, :])
+        bad = dist < limit
+    bad = np.triu(bad, k=1)
     if mask is not None:
         bad &= mask[:, None] | mask[None, :]
     if present is not None:

@@ -9,9 +9,10 @@ Order of one step:
 1. every active bead's trap moves one cell by its action (a move that would leave the grid
    or put the bead against the wall holds the trap and is flagged ``invalid_action``);
 2. the backend advances one control period;
-3. failures: physical escapes and contacts reported by the backend; pairs of traps closer
-   than their safe distance (the one predicate, :func:`oet_gym.safe_distance.conflict_pairs`)
-   fail every active member, the weaker bead (smaller trap force; ties both) by ``"escape"``,
+3. failures: physical escapes and contacts reported by the backend; pairs of traps that
+   come closer than their safe distance at any moment of the move (the one predicate,
+   :func:`oet_gym.safe_distance.conflict_pairs` with the move's end points; crossings of
+   diagonal moves included) fail every active member, the weaker bead (smaller trap force; ties both) by ``"escape"``,
    the stronger by ``"collision"``; a trap on an obstacle cell or an impurity's inflated disc
    fails by ``"collision"``; failed beads' traps are switched off;
 4. arrivals: an active bead whose trap is on its assigned goal cell and whose bead is within
@@ -175,6 +176,7 @@ class OETTask:
         invalid = active & (~inside | wall)
         target[invalid] = self.cells[invalid]
         dist_before = self._goal_distance()
+        start_cells = self.cells
         self.cells = target
         present = (self.status == ACTIVE) | (self.status == ARRIVED)
         self.world = self.backend.step(cell_centres(self.cells, cfg.cell_um), rng)
@@ -191,8 +193,8 @@ class OETTask:
             fail(ev.bead, EVENT_ESCAPE if ev.kind == "escape" else EVENT_COLLISION)
             if ev.kind == "collision" and ev.other is not None and ev.other >= 0:
                 fail(ev.other, EVENT_COLLISION)
-        for i, j in conflict_pairs(self.cells * cfg.cell_um, self.types, self.safe_distances,
-                                   mask=active, present=present, limit=self._limit):
+        for i, j in conflict_pairs(start_cells * cfg.cell_um, self.types, self.safe_distances, mask=active,
+                                   end=self.cells * cfg.cell_um, present=present, limit=self._limit):
             fi, fj = self.type_force[self.types[i]], self.type_force[self.types[j]]
             fail(i, EVENT_ESCAPE if fi <= fj else EVENT_COLLISION)
             fail(j, EVENT_ESCAPE if fj <= fi else EVENT_COLLISION)
