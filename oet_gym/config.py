@@ -393,8 +393,10 @@ class OETConfig:
         _check_number("max_steps", self.max_steps, 1, 1_000_000, integer=True)
         if self.backend not in typing.get_args(BackendName):
             _fail("backend", self.backend, "'physics' or 'kinematic'")
-        if not isinstance(self.pattern, str) or not self.pattern:
-            _fail("pattern", self.pattern, "a pattern name or a path to a pattern file")
+        from oet_gym.patterns import PATTERNS
+
+        if not isinstance(self.pattern, str) or self.pattern not in PATTERNS:
+            _fail("pattern", self.pattern, f"one of {sorted(PATTERNS)}")
         self._check_positions("starts_um", self.starts_um)
         self._check_positions("goals_um", self.goals_um)
         rows, cols = self.grid_shape

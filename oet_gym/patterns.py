@@ -61,6 +61,13 @@ def ring_pattern(config: OETConfig, ctx: PatternContext, rng: np.random.Generato
         prev = t
     w, h = config.workspace_um
     cx, cy = w / 2.0, h / 2.0
+    widest = max(radii.values(), default=0.0)
+    fit = min(cx, cy) - max(b.radius_um for b in config.bead_types) - cell
+    if widest > fit:
+        raise ValueError(
+            f"pattern='ring' does not fit: its outer ring needs a radius of {widest:.0f} µm, "
+            f"the {w:g}×{h:g} µm workspace allows {fit:.0f} µm; use fewer beads or a larger grid"
+        )
     goals = np.zeros((config.n_beads, 2), dtype=np.int64)
     start = 0
     for t, n in enumerate(config.bead_counts):

@@ -169,7 +169,7 @@ def conflict_pairs(
     return list(zip(i.tolist(), j.tolist(), strict=True))
 
 
-def footprint_offsets(safe_distance_um: float, cell_um: float) -> np.ndarray:
+def footprint_offsets(safe_distance_um: float, cell_um: float, max_reach: int | None = None) -> np.ndarray:
     """Cell offsets ``(d_row, d_col)`` whose centres are closer than r_s to a trap's cell centre.
 
     This is the paper's Fig. 3 footprint: the cells another bead may not enter. It applies

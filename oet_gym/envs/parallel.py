@@ -201,7 +201,7 @@ class OETParallelEnv(ParallelEnv):
         return {
             a: {
                 "event": result.events[self._index[a]],
-                "action_mask": result.action_mask[self._index[a]],
+                "action_mask": result.action_mask[self._index[a]].copy(),
                 "invalid_action": bool(result.invalid_action[self._index[a]]),
                 "snapshot": snap,
             }

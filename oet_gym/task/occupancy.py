@@ -60,7 +60,7 @@ class OccupancyModel:
         h, w = self.grid_shape
         n_types = len(self.bead_radii)
         self.offsets = [
-            [footprint_offsets(float(self.safe_distances[t, u]), self.cell_um) for u in range(n_types)]
+            [footprint_offsets(float(self.safe_distances[t, u]), self.cell_um, max(h, w)) for u in range(n_types)]
             for t in range(n_types)
         ]
         reach = max(int(np.abs(o).max(initial=0)) for row in self.offsets for o in row)
