@@ -1,8 +1,11 @@
 """Env throughput: env-steps/s and agent-steps/s of the OET parallel env, per backend.
 
-20 beads of three types (7 × ps10, 7 × ps15, 6 × ps20) on the default 32 × 32 workspace;
-actions are drawn uniformly from each agent's action mask (drawing is not timed; only
-``env.step`` and the resets it triggers are). In the same run, POGEMA (16 agents, 32 × 32,
+20 beads of three types (7 × ps10, 7 × ps15, 6 × ps20) on the default 32 × 32 workspace,
+goals from the ``random`` pattern. Two workloads: ``masked random`` draws every action
+uniformly from the agent's action mask (beads then often fail and leave, and the episodes
+end early), ``safe random`` draws uniformly among the moves that keep every pair of traps
+apart during the whole move (beads stay, as POGEMA's agents do). Drawing actions is not
+timed; only ``env.step`` and the resets it triggers are. In the same run, POGEMA (16 agents, 32 × 32,
 obstacle density 0.2, random actions) when it can be imported — by this interpreter or by
 the one given with ``--pogema-python`` (POGEMA pins gymnasium 0.28 and numpy < 2, so it
 usually lives in its own virtual environment; ``benchmarks/setup_pogema.sh`` makes one).
@@ -23,6 +26,9 @@ import time
 import numpy as np
 
 import oet_gym
+from oet_gym.actions import ACTION_DELTAS
+from oet_gym.safe_distance import min_distance_during_moves
+from oet_gym.task.snapshot import ACTIVE, ARRIVED
 
 POGEMA_CODE = r"""
 import json, sys, time
@@ -45,8 +51,35 @@ print(json.dumps({"env_steps_per_s": steps / dt, "agent_steps_per_s": agent_step
 """
 
 
-def bench_oet(backend: str, steps: int, seed: int = 0) -> dict[str, float]:
-    """Time ``steps`` env steps with masked random actions."""
+def safe_random_actions(obs: dict, infos: dict, rng: np.random.Generator) -> dict[str, int]:
+    """Random moves that keep every pair of traps at their safe distance during the move."""
+    snap = next(iter(infos.values()))["snapshot"]
+    present = (snap.status == ACTIVE) | (snap.status == ARRIVED)
+    planned = snap.cells.astype(np.float64).copy()
+    out = {}
+    for agent in rng.permutation(list(obs)):
+        i = snap.index(agent)
+        others = np.flatnonzero(present & (np.arange(snap.n_agents) != i))
+        limit = snap.safe_distances[snap.agent_types[i], snap.agent_types[others]] / snap.cell_um
+        choice = 0
+        for a in rng.permutation(np.flatnonzero(obs[agent]["action_mask"])):
+            target = snap.cells[i] + ACTION_DELTAS[a]
+            d = min_distance_during_moves(snap.cells[i], target, snap.cells[others], planned[others])
+            if not (d < limit).any():
+                choice = int(a)
+                break
+        planned[i] = snap.cells[i] + ACTION_DELTAS[choice]
+        out[str(agent)] = choice
+    return out
+
+
+def masked_random_actions(obs: dict, infos: dict, rng: np.random.Generator) -> dict[str, int]:
+    """Uniform over each agent's action mask."""
+    return {a: int(rng.choice(np.flatnonzero(obs[a]["action_mask"]))) for a in obs}
+
+
+def bench_oet(backend: str, steps: int, workload, seed: int = 0) -> dict[str, float]:
+    """Time ``steps`` env steps with actions from ``workload``."""
     env = oet_gym.parallel_env(backend=backend, bead_counts=(7, 7, 6), max_steps=200)
     obs, infos = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
@@ -57,7 +90,7 @@ def bench_oet(backend: str, steps: int, seed: int = 0) -> dict[str, float]:
             t0 = time.perf_counter()
             obs, infos = env.reset()
             elapsed += time.perf_counter() - t0
-        actions = {a: int(rng.choice(np.flatnonzero(obs[a]["action_mask"]))) for a in env.agents}
+        actions = workload(obs, infos, rng)
         agent_steps += len(actions)
         t0 = time.perf_counter()
         obs, _, _, _, infos = env.step(actions)
@@ -101,14 +134,16 @@ def main() -> None:
     rows = {}
     ref = bench_pogema(args.steps, args.pogema_python)
     for backend in args.backends.split(","):
-        rows[backend] = bench_oet(backend, args.steps)
-    print(f"{'env':28s} {'env-steps/s':>12s} {'agent-steps/s':>14s} {'vs POGEMA':>10s}")
+        for name, workload in (("safe random", safe_random_actions), ("masked random", masked_random_actions)):
+            rows[f"{backend}, {name}"] = bench_oet(backend, args.steps, workload)
+    print(f"{'env':36s} {'env-steps/s':>12s} {'agent-steps/s':>14s} {'vs POGEMA':>10s}")
     if ref is not None:
-        print(f"{'POGEMA (16 agents)':28s} {ref['env_steps_per_s']:12.0f} {ref['agent_steps_per_s']:14.0f} {1.0:10.2f}")
-    for backend, r in rows.items():
+        print(f"{'POGEMA (16 agents, random)':36s} {ref['env_steps_per_s']:12.0f} "
+              f"{ref['agent_steps_per_s']:14.0f} {1.0:10.2f}")
+    for label, r in rows.items():
         ratio = r["agent_steps_per_s"] / ref["agent_steps_per_s"] if ref else float("nan")
-        label = f"oet {backend} (20 beads)"
-        print(f"{label:28s} {r['env_steps_per_s']:12.0f} {r['agent_steps_per_s']:14.0f} {ratio:10.2f}"
+        label = f"oet {label}"
+        print(f"{label:36s} {r['env_steps_per_s']:12.0f} {r['agent_steps_per_s']:14.0f} {ratio:10.2f}"
               f"   (mean {r['mean_agents_per_step']:.1f} agents/step)")
     print(f"goal assignment, 24 beads, cost matrix included: {bench_assignment():.3f} ms (median)")
 

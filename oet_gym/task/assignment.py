@@ -38,18 +38,16 @@ def _segment_offsets(starts: np.ndarray, ends: np.ndarray, points: np.ndarray) -
 
     Shapes: starts (m, 2), ends (g, 2), points (K, 2) → two (m, g, K) arrays; the position is
     the projection parameter s (0 at the start, 1 at the end). Degenerate segments (start =
-    end) get offset +inf, so nothing blocks them.
+    end) get s = 0, so nothing blocks them.
     """
     d0 = ends[None, :, 0] - starts[:, None, 0]  # (m, g)
     d1 = ends[None, :, 1] - starts[:, None, 1]
     r0 = (points[None, :, 0] - starts[:, None, 0])[:, None, :]  # (m, 1, K)
     r1 = (points[None, :, 1] - starts[:, None, 1])[:, None, :]
     length2 = d0 * d0 + d1 * d1
-    degenerate = length2 == 0
-    inv_len2 = (1.0 / np.where(degenerate, 1.0, length2))[:, :, None]
+    inv_len2 = np.divide(1.0, length2, out=np.zeros_like(length2), where=length2 > 0)[:, :, None]
     s = (r0 * d0[:, :, None] + r1 * d1[:, :, None]) * inv_len2
     offset = np.abs(r0 * d1[:, :, None] - r1 * d0[:, :, None]) * np.sqrt(inv_len2)
-    offset[np.broadcast_to(degenerate[:, :, None], offset.shape)] = np.inf
     return s, offset
 
 
@@ -79,28 +77,37 @@ def assignment_cost(
     """
     bead_cells = np.asarray(bead_cells, dtype=np.float64).reshape(-1, 2)
     goal_cells = np.asarray(goal_cells, dtype=np.float64).reshape(-1, 2)
+    m, g = len(bead_cells), len(goal_cells)
     cost = np.abs(bead_cells[:, None, :] - goal_cells[None, :, :]).sum(-1)
-    if len(other_cells) and len(bead_cells) and len(goal_cells):
-        s, off = _segment_offsets(bead_cells, goal_cells, np.asarray(other_cells, dtype=np.float64))
-        radii = _per_bead(other_radii, off.shape)
-        blocking = (s > 0.0) & (s < 1.0) & (off < radii)
-        order_key = np.where(blocking, s, np.inf)
-        rank = np.argsort(np.argsort(order_key, axis=-1, kind="stable"), axis=-1, kind="stable")
-        weight = np.where(blocking, float(discount) ** (rank + 1), 0.0)
-        cost = cost + (weight * detour_length(off, radii)).sum(-1)
-    if len(obstacle_cells) and len(bead_cells) and len(goal_cells) and obstacle_weight:
-        s, off = _segment_offsets(bead_cells, goal_cells, np.asarray(obstacle_cells, dtype=np.float64))
-        radii = _per_bead(obstacle_radii, off.shape)
-        inside = (s > 0.0) & (s < 1.0)
-        cost = cost + obstacle_weight * np.where(inside, detour_length(off, radii), 0.0).sum(-1)
+    other_cells = np.asarray(other_cells, dtype=np.float64).reshape(-1, 2)
+    obstacle_cells = np.asarray(obstacle_cells, dtype=np.float64).reshape(-1, 2)
+    n_beads = len(other_cells)
+    if not m or not g or not (n_beads + len(obstacle_cells)):
+        return cost
+    points = np.concatenate([other_cells, obstacle_cells])
+    radii = np.concatenate(
+        [np.broadcast_to(np.asarray(other_radii, dtype=np.float64), (m, n_beads)),
+         np.broadcast_to(np.asarray(obstacle_radii, dtype=np.float64), (m, len(obstacle_cells)))], axis=1
+    )
+    s, off = _segment_offsets(bead_cells, goal_cells, points)
+    # Only the few (bead, goal, disc) triples whose disc cuts the segment cost anything.
+    bi, gi, ki = np.nonzero((s > 0.0) & (s < 1.0) & (off < radii[:, None, :]))
+    if not len(bi):
+        return cost
+    extra = detour_length(off[bi, gi, ki], radii[bi, ki])
+    weight = np.full(len(bi), float(obstacle_weight))
+    is_bead = ki < n_beads
+    if is_bead.any():
+        # rank w = 1, 2, ... of each blocking bead along its segment -> weight γ^w
+        sel = np.flatnonzero(is_bead)
+        order = sel[np.lexsort((s[bi[sel], gi[sel], ki[sel]], gi[sel], bi[sel]))]
+        seg = bi[order] * g + gi[order]
+        first = np.r_[True, seg[1:] != seg[:-1]]
+        start = np.flatnonzero(first)
+        rank = np.arange(len(order)) - np.repeat(start, np.diff(np.r_[start, len(order)])) + 1
+        weight[order] = float(discount) ** rank
+    np.add.at(cost, (bi, gi), weight * extra)
     return cost
-
-
-def _per_bead(radii: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
-    radii = np.asarray(radii, dtype=np.float64)
-    if radii.ndim == 2:
-        radii = radii[:, None, :]
-    return np.broadcast_to(radii, shape)
 
 
 def assign_goals(cost: np.ndarray) -> np.ndarray:

@@ -258,26 +258,33 @@ class OETTask:
     def _assign(self) -> None:
         """Kuhn–Munkres within each type over the free goals (eq. 2 costs)."""
         cfg = self.config
-        active = self.status == ACTIVE
+        beads = np.flatnonzero(self.status == ACTIVE)
+        if not len(beads):
+            return
+        goals = np.flatnonzero(~self.goal_taken)
         debris = self._debris()
         obstacles = np.concatenate([debris[:, [1, 0]] / cfg.cell_um - 0.5, self._obstacle_xy])
         others = np.flatnonzero((self.status == ACTIVE) | (self.status == ARRIVED))
+        bead_types = self.types[beads]
+        bead_r = self.type_radii[bead_types][:, None] / cfg.cell_um
+        obstacle_r = np.concatenate(
+            [debris[:, 2][None, :] / cfg.cell_um + bead_r,
+             np.broadcast_to(0.5 + bead_r, (len(beads), len(self._obstacle_xy)))], axis=1
+        )
+        # One matrix for all (bead, goal) pairs (cheaper than one per type at these sizes),
+        # solved per type below. A bead sits at the start of its own segments, where it
+        # never counts as blocking.
+        cost = assignment_cost(
+            self.cells[beads], self.goal_cells[goals], self.cells[others],
+            self.safe_distances[bead_types][:, self.types[others]] / cfg.cell_um,
+            obstacles, obstacle_r, cfg.detour_discount, cfg.obstacle_weight,
+        )
+        goal_types = self.types[goals]
         for t in range(cfg.n_types):
-            beads = np.flatnonzero(active & (self.types == t))
-            if not len(beads):
-                continue
-            goals = np.flatnonzero((self.types == t) & ~self.goal_taken)
-            r_t = self.type_radii[t]
-            obstacle_r = np.concatenate(
-                [(debris[:, 2] + r_t) / cfg.cell_um, np.full(len(self._obstacle_xy), 0.5 + r_t / cfg.cell_um)]
-            )
-            # A bead is at the start of its own segments, where it never counts as blocking.
-            cost = assignment_cost(
-                self.cells[beads], self.goal_cells[goals], self.cells[others],
-                self.safe_distances[t, self.types[others]] / cfg.cell_um,
-                obstacles, obstacle_r, cfg.detour_discount, cfg.obstacle_weight,
-            )
-            self.assigned[beads] = goals[assign_goals(cost)]
+            rows = np.flatnonzero(bead_types == t)
+            if len(rows):
+                cols = np.flatnonzero(goal_types == t)
+                self.assigned[beads[rows]] = goals[cols[assign_goals(cost[np.ix_(rows, cols)])]]
 
     def _snapshot(self, assigned: bool, goals: np.ndarray, debris: np.ndarray) -> TaskSnapshot:
         cfg = self.config
