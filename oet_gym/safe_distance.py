@@ -153,13 +153,20 @@ def conflict_pairs(
         return []
     if limit is None:
         limit = table[types[:, None], types[None, :]]
+    x, y = positions[:, 0], positions[:, 1]
+    rx, ry = x[:, None] - x[None, :], y[:, None] - y[None, :]
     if end is None:
-        diff = positions[:, None, :] - positions[None, :, :]
-        bad = np.einsum("ijk,ijk->ij", diff, diff) < limit * limit
+        dist2 = rx * rx + ry * ry
     else:
         end = np.asarray(end, dtype=np.float64)
-        dist = min_distance_during_moves(positions[:, None], end[:, None], positions[None, :], end[None, :])
-        bad = dist < limit
+        mx, my = end[:, 0] - x, end[:, 1] - y
+        vx, vy = mx[:, None] - mx[None, :], my[:, None] - my[None, :]
+        vv = vx * vx + vy * vy
+        # closest approach of the relative motion r0 + t·v, t ∈ [0, 1]
+        t = np.clip(-(rx * vx + ry * vy) / np.where(vv > 0, vv, 1.0), 0.0, 1.0)
+        cx, cy = rx + t * vx, ry + t * vy
+        dist2 = cx * cx + cy * cy
+    bad = dist2 < limit * limit
     bad = np.triu(bad, k=1)
     if mask is not None:
         bad &= mask[:, None] | mask[None, :]

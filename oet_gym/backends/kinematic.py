@@ -45,7 +45,7 @@ class KinematicBackend:
         self._beads = bead_positions.copy()
         self._on = np.ones(len(bead_positions), dtype=bool)
         self._time = 0.0
-        imp = spawn_impurities(self.config, bead_positions, self._radii[self._types], rng)
+        imp = spawn_impurities(self.config, bead_positions, self._types, rng)
         self._debris, self._debris_r, self._debris_v = imp.positions.copy(), imp.radii, imp.velocities.copy()
         self._noise(rng)
         return self._state(())

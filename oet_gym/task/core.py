@@ -96,9 +96,12 @@ class OETTask:
             obstacle_cells=np.asarray(config.obstacle_cells, dtype=np.int64).reshape(-1, 2),
         )
         self._deltas = ACTION_DELTAS
-        self._wall_margin = np.stack(
+        # Per type, padded by one cell: True where a trap may go (inside, clear of the wall).
+        self._reachable = np.zeros((config.n_types, config.grid_shape[0] + 2, config.grid_shape[1] + 2), bool)
+        self._reachable[:, 1:-1, 1:-1] = ~np.stack(
             [wall_margin_mask(float(r), config.cell_um, config.grid_shape) for r in self.type_radii]
         )
+        self._no_discs = np.zeros((0, 3))
         self._limit = self.safe_distances[self.types][:, self.types]
         self._obstacle_cells = np.asarray(config.obstacle_cells, dtype=np.int64).reshape(-1, 2)
         self._obstacle_cells.setflags(write=False)
@@ -166,14 +169,10 @@ class OETTask:
             rng: The env's generator.
         """
         cfg = self.config
-        h, w = cfg.grid_shape
         active = self.status == ACTIVE
         actions = np.where(active, np.asarray(actions, dtype=np.int64), 0)
         target = self.cells + self._deltas[actions]
-        inside = (target[:, 0] >= 0) & (target[:, 0] < h) & (target[:, 1] >= 0) & (target[:, 1] < w)
-        tr, tc = np.clip(target[:, 0], 0, h - 1), np.clip(target[:, 1], 0, w - 1)
-        wall = self._wall_margin[self.types, tr, tc]
-        invalid = active & (~inside | wall)
+        invalid = active & ~self._reachable[self.types, target[:, 0] + 1, target[:, 1] + 1]
         target[invalid] = self.cells[invalid]
         dist_before = self._goal_distance()
         start_cells = self.cells
@@ -223,7 +222,8 @@ class OETTask:
         bead_pos = self.world.bead_positions
         goal_here = self.goal_cells[self.assigned]
         on_goal = (self.cells == goal_here).all(axis=1)
-        close = np.hypot(*(bead_pos - cell_centres(goal_here, cfg.cell_um)).T) < cfg.arrival_tolerance_um
+        off = bead_pos - cell_centres(goal_here, cfg.cell_um)
+        close = (off * off).sum(axis=1) < cfg.arrival_tolerance_um**2
         arrived = (self.status == ACTIVE) & on_goal & close
         self.status[arrived] = ARRIVED
         self.goal_taken[self.assigned[arrived]] = True
@@ -249,8 +249,10 @@ class OETTask:
     def _debris(self) -> np.ndarray:
         """``(K, 3)`` free discs: impurities, and beads that float free after failing."""
         assert self.world is not None
-        parts = [np.column_stack([self.world.debris_positions.reshape(-1, 2), self.world.debris_radii.reshape(-1)])]
         free = (self.status == ESCAPED) | (self.status == COLLIDED)
+        if not len(self.world.debris_radii) and not free.any():
+            return self._no_discs
+        parts = [np.column_stack([self.world.debris_positions.reshape(-1, 2), self.world.debris_radii.reshape(-1)])]
         if free.any():
             parts.append(np.column_stack([self.world.bead_positions[free], self.type_radii[self.types[free]]]))
         return np.concatenate(parts, axis=0)

@@ -8,8 +8,7 @@ import numpy as np
 
 def cell_centres(cells: np.ndarray, cell_um: float) -> np.ndarray:
     """``(N, 2)`` (row, col) cells → ``(N, 2)`` (x, y) centres in µm."""
-    cells = np.asarray(cells)
-    return np.stack([(cells[..., 1] + 0.5) * cell_um, (cells[..., 0] + 0.5) * cell_um], axis=-1)
+    return (np.asarray(cells)[..., ::-1] + 0.5) * cell_um
 
 
 def positions_to_cells(positions: np.ndarray, cell_um: float, grid_shape: tuple[int, int]) -> np.ndarray:

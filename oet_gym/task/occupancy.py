@@ -91,8 +91,7 @@ class OccupancyModel:
             rr, cc = off[:, 0] + h // 2, off[:, 1] + w // 2
             ok = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
             self.own_stamp[t, rr[ok], cc[ok]] = 1
-        #: The own-footprint cells as (type, row, col) index arrays.
-        self._own_cells = np.nonzero(self.own_stamp)
+        self._own_mask = self.own_stamp > 0
         self._deltas = ACTION_DELTAS
 
     def disc_masks(self, discs_um: np.ndarray) -> np.ndarray:
@@ -157,24 +156,12 @@ class OccupancyModel:
             return maps, np.zeros((0, len(self._deltas)), dtype=np.int8)
         # Occupied = some footprint or block covers the cell; inside the bead's own footprint
         # its own trap contributes exactly 1, so there it takes a count above 1.
-        top = cells[:, 0] + self.pad_r - h // 2
-        left = cells[:, 1] + self.pad_c - w // 2
-        positive = canvas > 0
-        s0, s1, s2 = positive.strides
-        windows = np.lib.stride_tricks.as_strided(
-            positive, shape=(positive.shape[0], positive.shape[1] - h + 1, positive.shape[2] - w + 1, h, w),
-            strides=(s0, s1, s2, s1, s2), writeable=False,
-        )
-        occ = windows[types, top, left]
-        own = counted.nonzero()[0]
-        if len(own):
-            st, sr, sc = self._own_cells
-            for t in np.unique(types[own]):
-                k = own[types[own] == t]
-                rr, cc = sr[st == t], sc[st == t]
-                occ[k[:, None], rr[None, :], cc[None, :]] = (
-                    canvas[t, (top[k, None] + rr[None, :]), (left[k, None] + cc[None, :])] > 1
-                )
+        top = cells[:, 0] + (self.pad_r - h // 2)
+        left = cells[:, 1] + (self.pad_c - w // 2)
+        any_ = _windows(canvas > 0, h, w)[types, top, left]
+        more = _windows(canvas > 1, h, w)[types, top, left]
+        own = self._own_mask[types] & counted[:, None, None]
+        occ = np.where(own, more, any_)
         maps[:, CH_OCCUPANCY] = occ
         maps[:, CH_POSITION, h // 2, w // 2] = 1.0
         g_rc = project_to_patch(goals - cells, (h, w))
@@ -182,6 +169,15 @@ class OccupancyModel:
         masks = (~occ[:, h // 2 + self._deltas[:, 0], w // 2 + self._deltas[:, 1]]).astype(np.int8)
         masks[:, 0] = 1
         return maps, masks
+
+
+def _windows(a: np.ndarray, h: int, w: int) -> np.ndarray:
+    """Read-only view ``v[t, r, c] = a[t, r : r + h, c : c + w]`` of a ``(T, Hc, Wc)`` array."""
+    s0, s1, s2 = a.strides
+    shape = (a.shape[0], a.shape[1] - h + 1, a.shape[2] - w + 1, h, w)
+    view = np.ndarray(shape, dtype=a.dtype, buffer=a, strides=(s0, s1, s2, s1, s2))
+    view.flags.writeable = False
+    return view
 
 
 def project_to_patch(rel: np.ndarray, patch_shape: tuple[int, int]) -> np.ndarray:
