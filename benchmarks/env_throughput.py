@@ -5,7 +5,8 @@ goals from the ``random`` pattern. Two workloads: ``masked random`` draws every 
 uniformly from the agent's action mask (beads then often fail and leave, and the episodes
 end early), ``safe random`` draws uniformly among the moves that keep every pair of traps
 apart during the whole move (beads stay, as POGEMA's agents do). Drawing actions is not
-timed; only ``env.step`` and the resets it triggers are. In the same run, POGEMA (16 agents, 32 × 32,
+timed; only ``env.step`` and the resets it triggers are. In the same run, POGEMA (16
+agents, 32 × 32,
 obstacle density 0.2, random actions) when it can be imported — by this interpreter or by
 the one given with ``--pogema-python`` (POGEMA pins gymnasium 0.28 and numpy < 2, so it
 usually lives in its own virtual environment; ``benchmarks/setup_pogema.sh`` makes one).
@@ -64,7 +65,9 @@ def safe_random_actions(obs: dict, infos: dict, rng: np.random.Generator) -> dic
         choice = 0
         for a in rng.permutation(np.flatnonzero(obs[agent]["action_mask"])):
             target = snap.cells[i] + ACTION_DELTAS[a]
-            d = min_distance_during_moves(snap.cells[i], target, snap.cells[others], planned[others])
+            d = min_distance_during_moves(
+                snap.cells[i], target, snap.cells[others], planned[others]
+            )
             if not (d < limit).any():
                 choice = int(a)
                 break
@@ -96,8 +99,11 @@ def bench_oet(backend: str, steps: int, workload, seed: int = 0) -> dict[str, fl
         obs, _, _, _, infos = env.step(actions)
         elapsed += time.perf_counter() - t0
     env.close()
-    return {"env_steps_per_s": steps / elapsed, "agent_steps_per_s": agent_steps / elapsed,
-            "mean_agents_per_step": agent_steps / steps}
+    return {
+        "env_steps_per_s": steps / elapsed,
+        "agent_steps_per_s": agent_steps / elapsed,
+        "mean_agents_per_step": agent_steps / steps,
+    }
 
 
 def bench_pogema(steps: int, python: str | None) -> dict[str, float] | None:
@@ -105,14 +111,19 @@ def bench_pogema(steps: int, python: str | None) -> dict[str, float] | None:
     exe = python or sys.executable
     out = subprocess.run([exe, "-c", POGEMA_CODE, str(steps)], capture_output=True, text=True)
     if out.returncode != 0:
-        print(f"POGEMA not measured ({exe}): {out.stderr.strip().splitlines()[-1] if out.stderr else out.returncode}")
+        print(
+            f"POGEMA not measured ({exe}): "
+            f"{out.stderr.strip().splitlines()[-1] if out.stderr else out.returncode}"
+        )
         return None
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def bench_assignment(repeats: int = 200) -> float:
     """Median ms of one goal assignment (eq. 2 cost matrices + Kuhn–Munkres) for 24 beads."""
-    env = oet_gym.parallel_env(backend="kinematic", bead_counts=(8, 8, 8), disturbances={"impurity_count": 5})
+    env = oet_gym.parallel_env(
+        backend="kinematic", bead_counts=(8, 8, 8), disturbances={"impurity_count": 5}
+    )
     env.reset(seed=0)
     times = []
     for _ in range(repeats):
@@ -124,27 +135,39 @@ def bench_assignment(repeats: int = 200) -> float:
 
 def main() -> None:
     """Run the benchmark and print a table."""
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--steps", type=int, default=2000, help="env steps per measurement")
     parser.add_argument("--pogema-python", default=None, help="interpreter that can import pogema")
     parser.add_argument("--backends", default="kinematic,physics", help="comma-separated backends")
     args = parser.parse_args()
-    print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}, "
-          f"numpy {np.__version__}")
+    print(
+        f"machine: {platform.processor() or platform.machine()}, "
+        f"python {platform.python_version()}, "
+        f"numpy {np.__version__}"
+    )
     rows = {}
     ref = bench_pogema(args.steps, args.pogema_python)
     for backend in args.backends.split(","):
-        for name, workload in (("safe random", safe_random_actions), ("masked random", masked_random_actions)):
+        for name, workload in (
+            ("safe random", safe_random_actions),
+            ("masked random", masked_random_actions),
+        ):
             rows[f"{backend}, {name}"] = bench_oet(backend, args.steps, workload)
     print(f"{'env':36s} {'env-steps/s':>12s} {'agent-steps/s':>14s} {'vs POGEMA':>10s}")
     if ref is not None:
-        print(f"{'POGEMA (16 agents, random)':36s} {ref['env_steps_per_s']:12.0f} "
-              f"{ref['agent_steps_per_s']:14.0f} {1.0:10.2f}")
+        print(
+            f"{'POGEMA (16 agents, random)':36s} {ref['env_steps_per_s']:12.0f} "
+            f"{ref['agent_steps_per_s']:14.0f} {1.0:10.2f}"
+        )
     for label, r in rows.items():
         ratio = r["agent_steps_per_s"] / ref["agent_steps_per_s"] if ref else float("nan")
         label = f"oet {label}"
-        print(f"{label:36s} {r['env_steps_per_s']:12.0f} {r['agent_steps_per_s']:14.0f} {ratio:10.2f}"
-              f"   (mean {r['mean_agents_per_step']:.1f} agents/step)")
+        print(
+            f"{label:36s} {r['env_steps_per_s']:12.0f} {r['agent_steps_per_s']:14.0f} {ratio:10.2f}"
+            f"   (mean {r['mean_agents_per_step']:.1f} agents/step)"
+        )
     print(f"goal assignment, 24 beads, cost matrix included: {bench_assignment():.3f} ms (median)")
 
 

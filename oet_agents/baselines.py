@@ -16,8 +16,9 @@ __all__ = ["GreedyPolicy", "RandomPolicy"]
 class RandomPolicy(BasePolicy):
     """Uniform over the moves the action mask allows."""
 
-    def _act(self, snapshot: TaskSnapshot, agents: list[AgentID], masks: dict[AgentID, np.ndarray]
-             ) -> dict[AgentID, int]:
+    def _act(
+        self, snapshot: TaskSnapshot, agents: list[AgentID], masks: dict[AgentID, np.ndarray]
+    ) -> dict[AgentID, int]:
         return {a: int(self.rng.choice(np.flatnonzero(masks[a]))) for a in agents}
 
 
@@ -40,8 +41,9 @@ class GreedyPolicy(BasePolicy):
             raise ValueError(f"jitter={jitter!r} is invalid: allowed a probability in [0, 1]")
         self.jitter = jitter
 
-    def _act(self, snapshot: TaskSnapshot, agents: list[AgentID], masks: dict[AgentID, np.ndarray]
-             ) -> dict[AgentID, int]:
+    def _act(
+        self, snapshot: TaskSnapshot, agents: list[AgentID], masks: dict[AgentID, np.ndarray]
+    ) -> dict[AgentID, int]:
         cell = snapshot.cell_um
         idx = np.array([snapshot.index(a) for a in agents], dtype=np.int64)
         types = snapshot.agent_types
@@ -59,10 +61,15 @@ class GreedyPolicy(BasePolicy):
             safe = []
             for a in self.rng.permutation(allowed):
                 target = snapshot.cells[i] + ACTION_DELTAS[a]
-                if len(others) and (
-                    min_distance_during_moves(snapshot.cells[i], target, snapshot.cells[others], planned[others])
-                    < limit
-                ).any():
+                if (
+                    len(others)
+                    and (
+                        min_distance_during_moves(
+                            snapshot.cells[i], target, snapshot.cells[others], planned[others]
+                        )
+                        < limit
+                    ).any()
+                ):
                     continue
                 safe.append(int(a))
                 cost = float(np.hypot(*(target - snapshot.goals[i])))

@@ -50,7 +50,8 @@ class EpisodeMetrics:
     def summary(self) -> str:
         """One human-readable paragraph."""
         return (
-            f"success={self.success}  arrived={self.arrived}/{self.n_agents}  escapes={self.escapes}  "
+            f"success={self.success}  arrived={self.arrived}/{self.n_agents}  "
+            f"escapes={self.escapes}  "
             f"collisions={self.collisions}  steps={self.steps}  makespan={self.makespan}  "
             f"sum_of_costs={self.sum_of_costs:.1f} cells  decision time median="
             f"{self.decision_time_ms['median']:.2f} ms p95={self.decision_time_ms['p95']:.2f} ms"

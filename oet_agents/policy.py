@@ -27,8 +27,9 @@ class Policy(Protocol):
         """Forget episode state; reseed the policy's own generator."""
         ...
 
-    def act(self, observations: Mapping[AgentID, Any], infos: Mapping[AgentID, Mapping[str, Any]]
-            ) -> dict[AgentID, int]:
+    def act(
+        self, observations: Mapping[AgentID, Any], infos: Mapping[AgentID, Mapping[str, Any]]
+    ) -> dict[AgentID, int]:
         """Choose an action (0–8) for every agent in ``observations``."""
         ...
 
@@ -48,8 +49,9 @@ class BasePolicy(ABC):
         if seed is not None:
             self.rng = np.random.default_rng(seed)
 
-    def act(self, observations: Mapping[AgentID, Any], infos: Mapping[AgentID, Mapping[str, Any]]
-            ) -> dict[AgentID, int]:
+    def act(
+        self, observations: Mapping[AgentID, Any], infos: Mapping[AgentID, Mapping[str, Any]]
+    ) -> dict[AgentID, int]:
         """Actions for every agent in ``observations``.
 
         Raises:
@@ -61,14 +63,20 @@ class BasePolicy(ABC):
         try:
             snapshot = infos[agents[0]]["snapshot"]
         except (KeyError, TypeError):
-            raise ValueError("infos[agent]['snapshot'] is missing: pass the infos returned by the env") from None
-        masks = {a: np.asarray(infos[a].get("action_mask", observations[a]["action_mask"])) for a in agents}
+            raise ValueError(
+                "infos[agent]['snapshot'] is missing: pass the infos returned by the env"
+            ) from None
+        masks = {
+            a: np.asarray(infos[a].get("action_mask", observations[a]["action_mask"]))
+            for a in agents
+        }
         actions = self._act(snapshot, agents, masks)
         return {a: int(actions[a]) for a in agents}
 
     @abstractmethod
-    def _act(self, snapshot: TaskSnapshot, agents: list[AgentID], masks: dict[AgentID, np.ndarray]
-             ) -> dict[AgentID, int]:
+    def _act(
+        self, snapshot: TaskSnapshot, agents: list[AgentID], masks: dict[AgentID, np.ndarray]
+    ) -> dict[AgentID, int]:
         """Choose the actions (see :meth:`act`)."""
 
 
@@ -91,5 +99,7 @@ def make_policy(name_or_path: str, **kwargs: Any) -> Policy:
     try:
         factory = _REGISTRY[name_or_path]
     except KeyError:
-        raise ValueError(f"unknown policy {name_or_path!r}: known policies are {sorted(_REGISTRY)}") from None
+        raise ValueError(
+            f"unknown policy {name_or_path!r}: known policies are {sorted(_REGISTRY)}"
+        ) from None
     return factory(**kwargs)

@@ -10,7 +10,14 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from oet_gym.actions import Action
-from oet_gym.config import BeadType, DisturbanceConfig, OETConfig, PhysicsConfig, RewardConfig, make_config
+from oet_gym.config import (
+    BeadType,
+    DisturbanceConfig,
+    OETConfig,
+    PhysicsConfig,
+    RewardConfig,
+    make_config,
+)
 from oet_gym.envs import OETEnv, OETParallelEnv, OETSingleEnv, env, parallel_env
 from oet_gym.registration import ENV_IDS, register_envs
 from oet_gym.task.snapshot import TaskSnapshot
@@ -23,7 +30,9 @@ __version__ = "0.1.0"
 register_envs()
 
 
-def calibrate_safe_distances(config: OETConfig | None = None, **kwargs: Any) -> SafeDistanceCalibration:
+def calibrate_safe_distances(
+    config: OETConfig | None = None, **kwargs: Any
+) -> SafeDistanceCalibration:
     """Run the paper's Fig. 2 experiment in simulation (see :mod:`oet_gym.calibration`)."""
     from oet_gym.calibration import calibrate_safe_distances as _calibrate
 

@@ -1,5 +1,8 @@
-"""The ``oet`` command line: ``oet demo``, ``oet calibrate`` (more subcommands come with
-the planner, dataset and training issues)."""
+"""The ``oet`` command line.
+
+``oet demo`` and ``oet calibrate``; more subcommands come with the planner, dataset and
+training issues.
+"""
 
 from __future__ import annotations
 
@@ -33,8 +36,10 @@ def _demo(args: argparse.Namespace) -> int:
     gif = out / "episode.gif"
     iio.imwrite(gif, frames, duration=int(1000 * env.config.control_period_s / args.speed), loop=0)
     (out / "metrics.json").write_text(json.dumps(metrics.to_dict(), indent=2))
-    print(f"pattern={args.pattern} backend={args.backend} policy={args.policy} seed={args.seed} "
-          f"beads={env.config.n_beads}")
+    print(
+        f"pattern={args.pattern} backend={args.backend} policy={args.policy} seed={args.seed} "
+        f"beads={env.config.n_beads}"
+    )
     print(metrics.summary())
     print(f"wrote {gif} ({len(frames)} frames) and {out / 'metrics.json'}")
     env.close()
@@ -49,13 +54,20 @@ def _calibrate(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``oet``."""
-    parser = argparse.ArgumentParser(prog="oet", description="Optoelectronic-tweezers micromanipulation gym.")
+    parser = argparse.ArgumentParser(
+        prog="oet", description="Optoelectronic-tweezers micromanipulation gym."
+    )
     sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="run a micropattern episode, print metrics, write an animation",
-                          description="Run a default micropattern episode on the simulator, print a metrics "
-                          "summary and write an animated GIF and metrics JSON.")
+    demo = sub.add_parser(
+        "demo",
+        help="run a micropattern episode, print metrics, write an animation",
+        description="Run a default micropattern episode on the simulator, print a metrics "
+        "summary and write an animated GIF and metrics JSON.",
+    )
     demo.add_argument("--pattern", default="ring", help="goal pattern (default: ring)")
-    demo.add_argument("--backend", default="physics", choices=["physics", "kinematic"], help="world model")
+    demo.add_argument(
+        "--backend", default="physics", choices=["physics", "kinematic"], help="world model"
+    )
     demo.add_argument("--policy", default="greedy", help="policy name (default: greedy)")
     demo.add_argument("--seed", type=int, default=0, help="episode seed")
     demo.add_argument("--max-steps", type=int, default=120, help="step limit")
@@ -63,10 +75,13 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="oet-out", help="output folder")
     demo.add_argument("--quiet", action="store_true", help="no progress bar")
     demo.set_defaults(func=_demo)
-    cal = sub.add_parser("calibrate", help="rerun the safe-distance calibration (paper Fig. 2)",
-                         description="Rerun the interaction-safe distance calibration; "
-                         "arguments after 'calibrate' go to `python -m oet_gym.calibration` (see --help).",
-                         add_help=False)
+    cal = sub.add_parser(
+        "calibrate",
+        help="rerun the safe-distance calibration (paper Fig. 2)",
+        description="Rerun the interaction-safe distance calibration; "
+        "arguments after 'calibrate' go to `python -m oet_gym.calibration` (see --help).",
+        add_help=False,
+    )
     cal.add_argument("rest", nargs=argparse.REMAINDER)
     cal.set_defaults(func=_calibrate)
     return parser

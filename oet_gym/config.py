@@ -53,7 +53,9 @@ def _check_number(
     """Check that ``value`` is a finite number in the given range, else raise ValueError."""
     lo_s = "-inf" if lo is None else f"{lo:g}"
     hi_s = "inf" if hi is None else f"{hi:g}"
-    rng = f"{'(' if lo_open or lo is None else '['}{lo_s}, {hi_s}{')' if hi_open or hi is None else ']'}"
+    left = "(" if lo_open or lo is None else "["
+    right = ")" if hi_open or hi is None else "]"
+    rng = f"{left}{lo_s}, {hi_s}{right}"
     kind = "an integer" if integer else "a finite number"
     if isinstance(value, bool) or not isinstance(value, int | float):
         _fail(name, value, f"{kind} in {rng}")
@@ -106,7 +108,9 @@ class BeadType:
         _check_number(f"bead_types[{self.name}].diameter_um", self.diameter_um, 1.0, 200.0)
         _check_number(f"bead_types[{self.name}].re_k", self.re_k, -0.5, 1.0)
         _check_number(f"bead_types[{self.name}].density_kg_m3", self.density_kg_m3, 100.0, 20000.0)
-        _check_number(f"bead_types[{self.name}].force_scale", self.force_scale, 0.0, 100.0, lo_open=True)
+        _check_number(
+            f"bead_types[{self.name}].force_scale", self.force_scale, 0.0, 100.0, lo_open=True
+        )
 
     @property
     def radius_um(self) -> float:
@@ -174,15 +178,21 @@ class PhysicsConfig:
         _check_number(f"{c}.medium_rel_permittivity", self.medium_rel_permittivity, 1.0, 200.0)
         _check_number(f"{c}.wall_factor", self.wall_factor, 1.0, 10.0)
         _check_number(f"{c}.trap_force_ref_pn", self.trap_force_ref_pn, 0.0, 1e4, lo_open=True)
-        _check_number(f"{c}.trap_force_ref_radius_um", self.trap_force_ref_radius_um, 0.0, 1e3, lo_open=True)
+        _check_number(
+            f"{c}.trap_force_ref_radius_um", self.trap_force_ref_radius_um, 0.0, 1e3, lo_open=True
+        )
         _check_number(f"{c}.trap_force_exponent", self.trap_force_exponent, 0.0, 4.0)
         _check_number(f"{c}.trap_saturation_um", self.trap_saturation_um, 0.0, 50.0, lo_open=True)
         _check_number(f"{c}.ring_gap_um", self.ring_gap_um, 0.0, 100.0, lo_open=True)
         _check_number(f"{c}.ring_width_um", self.ring_width_um, 0.0, 100.0, lo_open=True)
         _check_number(f"{c}.vertical_force_ratio", self.vertical_force_ratio, 0.0, 100.0)
-        _check_number(f"{c}.vertical_force_width_um", self.vertical_force_width_um, 0.0, 50.0, lo_open=True)
+        _check_number(
+            f"{c}.vertical_force_width_um", self.vertical_force_width_um, 0.0, 50.0, lo_open=True
+        )
         _check_number(f"{c}.escape_force_pn", self.escape_force_pn, 0.0, 1e4, lo_open=True)
-        _check_number(f"{c}.foreign_ring_width_um", self.foreign_ring_width_um, 0.0, 50.0, lo_open=True)
+        _check_number(
+            f"{c}.foreign_ring_width_um", self.foreign_ring_width_um, 0.0, 50.0, lo_open=True
+        )
         _check_number(f"{c}.field_strength_v_per_m", self.field_strength_v_per_m, 0.0, 1e7)
         _check_number(f"{c}.debris_light_force_pn", self.debris_light_force_pn, 0.0, 1e3)
         _check_number(f"{c}.substep_s", self.substep_s, 0.0, 1.0, lo_open=True)
@@ -195,7 +205,7 @@ class PhysicsConfig:
             )
 
     @property
-    def kT(self) -> float:  # noqa: N802 - the physics symbol
+    def kT(self) -> float:
         """Thermal energy k_B·T in pN·µm."""
         return BOLTZMANN_PN_UM * self.temperature_k
 
@@ -240,7 +250,11 @@ class PhysicsConfig:
         In SI this is N/m², which is numerically pN/µm².
         """
         return (
-            12.0 * math.pi * self.medium_permittivity * a.re_k * b.re_k
+            12.0
+            * math.pi
+            * self.medium_permittivity
+            * a.re_k
+            * b.re_k
             * self.field_strength_v_per_m**2
         )
 
@@ -367,7 +381,11 @@ class OETConfig:
         if len(set(names)) != len(names):
             _fail("bead_types", names, "unique type names")
         if not isinstance(self.bead_counts, tuple) or len(self.bead_counts) != len(self.bead_types):
-            _fail("bead_counts", self.bead_counts, f"a tuple of {len(self.bead_types)} counts (one per bead type)")
+            _fail(
+                "bead_counts",
+                self.bead_counts,
+                f"a tuple of {len(self.bead_types)} counts (one per bead type)",
+            )
         for name, n in zip(names, self.bead_counts, strict=True):
             _check_number(f"bead_counts[{name}]", n, 0, 200, integer=True)
         if sum(self.bead_counts) < 1:
@@ -409,7 +427,11 @@ class OETConfig:
                 or not all(isinstance(v, int) and not isinstance(v, bool) for v in cell)
                 or not (0 <= cell[0] < rows and 0 <= cell[1] < cols)
             ):
-                _fail(f"obstacle_cells[{i}]", cell, f"a (row, col) of ints inside the {rows}x{cols} grid")
+                _fail(
+                    f"obstacle_cells[{i}]",
+                    cell,
+                    f"a (row, col) of ints inside the {rows}x{cols} grid",
+                )
         _check_number("arrival_tolerance_um", self.arrival_tolerance_um, 0.0, 1000.0, lo_open=True)
         self._check_capacity()
 
@@ -420,15 +442,21 @@ class OETConfig:
                 _fail("safe_distances", spec, "'calibrated', 'geometric' or an n×n table in µm")
             return
         n = len(self.bead_types)
-        if not isinstance(spec, tuple) or len(spec) != n or any(
-            not isinstance(row, tuple) or len(row) != n for row in spec
+        if (
+            not isinstance(spec, tuple)
+            or len(spec) != n
+            or any(not isinstance(row, tuple) or len(row) != n for row in spec)
         ):
             _fail("safe_distances", spec, f"a symmetric {n}×{n} tuple of tuples in µm")
         for i in range(n):
             for j in range(n):
                 _check_number(f"safe_distances[{i}][{j}]", spec[i][j], 0.0, 1e4, lo_open=True)
                 if spec[i][j] != spec[j][i]:
-                    _fail(f"safe_distances[{i}][{j}]", spec[i][j], f"equal to safe_distances[{j}][{i}]={spec[j][i]} (symmetric)")
+                    _fail(
+                        f"safe_distances[{i}][{j}]",
+                        spec[i][j],
+                        f"equal to safe_distances[{j}][{i}]={spec[j][i]} (symmetric)",
+                    )
 
     def _check_positions(self, name: str, value: Any) -> None:
         if value is None:
@@ -452,15 +480,14 @@ class OETConfig:
                         f"bead_types[{bead.name}].diameter_um",
                         bead.diameter_um,
                         f"a bead whose centre fits on a cell centre at least its radius from the "
-                        f"walls of the {self.workspace_um[0]:g}×{self.workspace_um[1]:g} µm workspace",
+                        f"walls of the {self.workspace_um[0]:g}×{self.workspace_um[1]:g} µm "
+                        "workspace",
                     )
         # Random close packing of discs covers ≈ 0.55 of the plane; discs of diameter r_s.
         from oet_gym.safe_distance import resolve_safe_distances
 
         table = resolve_safe_distances(self)
-        area = sum(
-            n * math.pi * (table[i][i] / 2.0) ** 2 for i, n in enumerate(self.bead_counts)
-        )
+        area = sum(n * math.pi * (table[i][i] / 2.0) ** 2 for i, n in enumerate(self.bead_counts))
         w, h = self.workspace_um
         if area > 0.55 * w * h:
             _fail(
@@ -534,12 +561,13 @@ def _build(cls: type, data: Mapping[str, Any], where: str) -> Any:
     names = {f.name for f in fields}
     unknown = sorted(set(data) - names, key=repr)
     if unknown:
-        raise ValueError(
-            f"unknown {where} key(s) {unknown}: allowed keys are {sorted(names)}"
-        )
+        raise ValueError(f"unknown {where} key(s) {unknown}: allowed keys are {sorted(names)}")
     required = [
-        f.name for f in fields
-        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING and f.name not in data
+        f.name
+        for f in fields
+        if f.default is dataclasses.MISSING
+        and f.default_factory is dataclasses.MISSING
+        and f.name not in data
     ]
     if required:
         raise ValueError(f"{where} is missing the required key(s) {required}")

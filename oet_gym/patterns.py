@@ -33,7 +33,12 @@ PatternFn = Callable[[OETConfig, PatternContext, np.random.Generator], np.ndarra
 def random_pattern(config: OETConfig, ctx: PatternContext, rng: np.random.Generator) -> np.ndarray:
     """Random feasible goals."""
     return sample_layout(
-        np.asarray(config.agent_types), ctx.safe_distances, config.cell_um, ctx.allowed, ctx.offsets, rng,
+        np.asarray(config.agent_types),
+        ctx.safe_distances,
+        config.cell_um,
+        ctx.allowed,
+        ctx.offsets,
+        rng,
         what="goal",
     )
 
@@ -48,7 +53,9 @@ def ring_pattern(config: OETConfig, ctx: PatternContext, rng: np.random.Generato
     cell = config.cell_um
     margin = cell * math.sqrt(2.0)
     table = ctx.safe_distances
-    types = [t for t in np.argsort([b.radius_um for b in config.bead_types]) if config.bead_counts[t] > 0]
+    types = [
+        t for t in np.argsort([b.radius_um for b in config.bead_types]) if config.bead_counts[t] > 0
+    ]
     radius = 0.0
     prev: int | None = None
     radii: dict[int, float] = {}

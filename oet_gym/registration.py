@@ -11,6 +11,8 @@ def register_envs() -> None:
     """Register ``OET-v0`` and ``OETSingle-v0`` (idempotent)."""
     registry = gymnasium.envs.registration.registry
     if "OET-v0" not in registry:
-        gymnasium.register(id="OET-v0", entry_point="oet_gym.envs.gym_envs:OETEnv", disable_env_checker=False)
+        gymnasium.register(
+            id="OET-v0", entry_point="oet_gym.envs.gym_envs:OETEnv", disable_env_checker=False
+        )
     if "OETSingle-v0" not in registry:
         gymnasium.register(id="OETSingle-v0", entry_point="oet_gym.envs.gym_envs:OETSingleEnv")

@@ -25,10 +25,10 @@ if TYPE_CHECKING:
 
 __all__ = [
     "conflict_pairs",
-    "min_distance_during_moves",
     "footprint_offsets",
     "geometric_safe_distances",
     "load_shipped_table",
+    "min_distance_during_moves",
     "resolve_safe_distances",
     "traps_conflict",
 ]
@@ -116,7 +116,9 @@ def min_distance_during_moves(
     them). Arrays broadcast against each other; the last axis is (x, y).
     """
     r0 = np.asarray(start_a, dtype=np.float64) - np.asarray(start_b, dtype=np.float64)
-    v = (np.asarray(end_a, dtype=np.float64) - start_a) - (np.asarray(end_b, dtype=np.float64) - start_b)
+    v = (np.asarray(end_a, dtype=np.float64) - start_a) - (
+        np.asarray(end_b, dtype=np.float64) - start_b
+    )
     vv = (v * v).sum(-1)
     t = np.clip(-(r0 * v).sum(-1) / np.where(vv > 0, vv, 1.0), 0.0, 1.0)
     closest = r0 + t[..., None] * v
@@ -176,14 +178,16 @@ def conflict_pairs(
     return list(zip(i.tolist(), j.tolist(), strict=True))
 
 
-def footprint_offsets(safe_distance_um: float, cell_um: float, max_reach: int | None = None) -> np.ndarray:
+def footprint_offsets(
+    safe_distance_um: float, cell_um: float, max_reach: int | None = None
+) -> np.ndarray:
     """Cell offsets ``(d_row, d_col)`` whose centres are closer than r_s to a trap's cell centre.
 
     This is the paper's Fig. 3 footprint: the cells another bead may not enter. It applies
     the same strict ``<`` as :func:`traps_conflict`, so a cell is free in the occupancy map
     exactly when moving a trap there (at a cell centre) does not conflict.
     """
-    reach = int(math.ceil(safe_distance_um / cell_um))
+    reach = math.ceil(safe_distance_um / cell_um)
     rr, cc = np.mgrid[-reach : reach + 1, -reach : reach + 1]
     inside = np.hypot(rr, cc) * cell_um < safe_distance_um
     return np.stack([rr[inside], cc[inside]], axis=1).astype(np.int64)

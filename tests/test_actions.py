@@ -29,8 +29,17 @@ EXPECTED = {
     "DOWN_LEFT": (1, -1),
     "DOWN_RIGHT": (1, 1),
 }
-EXPECTED_VALUES = {"STOP": 0, "UP": 1, "DOWN": 2, "LEFT": 3, "RIGHT": 4,
-                   "UP_LEFT": 5, "UP_RIGHT": 6, "DOWN_LEFT": 7, "DOWN_RIGHT": 8}
+EXPECTED_VALUES = {
+    "STOP": 0,
+    "UP": 1,
+    "DOWN": 2,
+    "LEFT": 3,
+    "RIGHT": 4,
+    "UP_LEFT": 5,
+    "UP_RIGHT": 6,
+    "DOWN_LEFT": 7,
+    "DOWN_RIGHT": 8,
+}
 
 PERMS = dihedral_action_permutations()
 
@@ -122,8 +131,12 @@ def test_symmetries_preserve_move_length_and_rotation_order():
     dets = sorted(round(np.linalg.det(m)) for m in DIHEDRAL_MATRICES)
     assert dets == [-1] * 4 + [1] * 4
     # a quarter turn generates the rotations: applying it 4 times is the identity
-    quarter = next(g for g in range(8) if np.array_equal(PERMS[g][[Action.UP]], [Action.LEFT])
-                   and round(np.linalg.det(DIHEDRAL_MATRICES[g])) == 1)
+    quarter = next(
+        g
+        for g in range(8)
+        if np.array_equal(PERMS[g][[Action.UP]], [Action.LEFT])
+        and round(np.linalg.det(DIHEDRAL_MATRICES[g])) == 1
+    )
     p = np.arange(9)
     for _ in range(4):
         p = PERMS[quarter][p]
@@ -167,8 +180,11 @@ def test_transform_grid_maps_relative_offsets_by_m(g, n):
         grid[tuple(q)] = 2
         c = np.array([n // 2, n // 2])
         # the rotation centre is (n//2, n//2): on even grids some cells rotate out of the grid
-        if not all(((c + DIHEDRAL_MATRICES[g] @ (x - c)) >= 0).all() and ((c + DIHEDRAL_MATRICES[g] @ (x - c)) < n).all()
-                   for x in (p, q)):
+        if not all(
+            ((c + DIHEDRAL_MATRICES[g] @ (x - c)) >= 0).all()
+            and ((c + DIHEDRAL_MATRICES[g] @ (x - c)) < n).all()
+            for x in (p, q)
+        ):
             continue
         out = transform_grid(grid, g)
         p2, q2 = np.argwhere(out == 1)[0], np.argwhere(out == 2)[0]

@@ -21,8 +21,12 @@ def _has_physics() -> bool:
 
 
 def _backends():
-    return [b if b == "kinematic" or _has_physics() else pytest.param(b, marks=pytest.mark.skip("no physics"))
-            for b in BACKENDS]
+    return [
+        b
+        if b == "kinematic" or _has_physics()
+        else pytest.param(b, marks=pytest.mark.skip("no physics"))
+        for b in BACKENDS
+    ]
 
 
 @pytest.mark.parametrize("env_id", oet_gym.ENV_IDS)
@@ -46,8 +50,9 @@ def test_make_with_module_prefix_in_fresh_interpreter(env_id):
     import sys
 
     code = (
-        "import gymnasium; e = gymnasium.make('oet_gym:%s', backend='kinematic', bead_counts=(1, 1, 1));"
-        "o, i = e.reset(seed=0); e.step(e.action_space.sample()); print('ok')" % env_id
+        f"import gymnasium; e = gymnasium.make('oet_gym:{env_id}', backend='kinematic', "
+        "bead_counts=(1, 1, 1)); o, i = e.reset(seed=0); e.step(e.action_space.sample()); "
+        "print('ok')"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
@@ -100,6 +105,11 @@ def test_render_modes(mode):
     env.reset(seed=0)
     frame = env.render()
     if mode == "rgb_array":
-        assert isinstance(frame, np.ndarray) and frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+        assert (
+            isinstance(frame, np.ndarray)
+            and frame.dtype == np.uint8
+            and frame.ndim == 3
+            and frame.shape[2] == 3
+        )
     else:
         assert isinstance(frame, str) and len(frame.splitlines()) == 16 + 1

@@ -103,8 +103,9 @@ def test_eq2_cost_is_equivariant_in_beads_and_goals(seed):
     cost = assignment_cost(beads, goals, others, other_r, obst, obst_r, 0.5, 1.0)
     p, q = rng.permutation(4), rng.permutation(5)
     k = rng.permutation(len(others))
-    cost2 = assignment_cost(beads[p], goals[q], others[k], other_r[k], obst[::-1], obst_r[::-1],
-                            0.5, 1.0)
+    cost2 = assignment_cost(
+        beads[p], goals[q], others[k], other_r[k], obst[::-1], obst_r[::-1], 0.5, 1.0
+    )
     np.testing.assert_allclose(cost2, cost[p][:, q])
 
 
@@ -148,8 +149,16 @@ def test_clear_segment_costs_the_manhattan_distance():
     assert cost_with_beads([[3.0, 5.0], [-4.0, 2.0]], [1.0, 2.0]) == pytest.approx(10.0)
     # beads behind the start or past the goal do not count either
     assert cost_with_beads([[0.0, -1.0], [0.0, 11.0]], [2.0, 2.0]) == pytest.approx(10.0)
-    diag = assignment_cost(np.array([[1.0, 2.0]]), np.array([[4.0, -2.0]]), NONE, np.zeros(0),
-                           NONE, np.zeros(0), 0.5, 1.0)
+    diag = assignment_cost(
+        np.array([[1.0, 2.0]]),
+        np.array([[4.0, -2.0]]),
+        NONE,
+        np.zeros(0),
+        NONE,
+        np.zeros(0),
+        0.5,
+        1.0,
+    )
     assert diag[0, 0] == pytest.approx(3 + 4)
 
 
@@ -228,16 +237,29 @@ def eq2_cost_from_snapshot(s, t, detour_discount, obstacle_weight):
         debris = s.debris.reshape(-1, 3)
         deb_cells = np.column_stack([debris[:, 1], debris[:, 0]]) / s.cell_um - 0.5
         deb_r = (debris[:, 2] + s.bead_radii[t]) / s.cell_um
-        cost[k] = assignment_cost(s.cells[[i]].astype(float), s.free_goals[t].astype(float),
-                                  s.cells[rest].astype(float), radii, deb_cells, deb_r,
-                                  detour_discount, obstacle_weight)[0]
+        cost[k] = assignment_cost(
+            s.cells[[i]].astype(float),
+            s.free_goals[t].astype(float),
+            s.cells[rest].astype(float),
+            radii,
+            deb_cells,
+            deb_r,
+            detour_discount,
+            obstacle_weight,
+        )[0]
     return beads, cost
 
 
 def test_periodic_assignment_stays_within_type_and_is_a_bijection():
-    env = oet_gym.parallel_env(backend="kinematic", safe_distances=TABLE,
-                               bead_counts=(4, 3, 3), grid_shape=(20, 20),
-                               max_steps=80, goal_assignment="periodic", assignment_period=2)
+    env = oet_gym.parallel_env(
+        backend="kinematic",
+        safe_distances=TABLE,
+        bead_counts=(4, 3, 3),
+        grid_shape=(20, 20),
+        max_steps=80,
+        goal_assignment="periodic",
+        assignment_period=2,
+    )
     rng = np.random.default_rng(0)
     assignments = 0
     for seed in range(2):
@@ -259,10 +281,16 @@ def test_periodic_assignment_stays_within_type_and_is_a_bijection():
 def test_env_assignment_is_optimal_for_the_documented_cost():
     """At assignment steps, the env's choice has the brute-force optimal eq. (2) total cost."""
     discount = 0.5
-    env = oet_gym.parallel_env(backend="kinematic", safe_distances=TABLE,
-                               bead_counts=(4, 3, 4), grid_shape=(20, 20),
-                               max_steps=60, assignment_period=1, detour_discount=discount,
-                               obstacle_weight=1.5)
+    env = oet_gym.parallel_env(
+        backend="kinematic",
+        safe_distances=TABLE,
+        bead_counts=(4, 3, 4),
+        grid_shape=(20, 20),
+        max_steps=60,
+        assignment_period=1,
+        detour_discount=discount,
+        obstacle_weight=1.5,
+    )
     rng = np.random.default_rng(1)
     obs, infos = env.reset(seed=1)
     checked = 0
@@ -287,10 +315,17 @@ def test_assignment_off_keeps_goal_j_for_bead_j():
     cell = 10.0
     starts = ((25.0, 25.0), (105.0, 105.0), (55.0, 145.0))
     goals = ((145.0, 145.0), (25.0, 145.0), (145.0, 25.0))
-    env = oet_gym.parallel_env(backend="kinematic", safe_distances=TABLE,
-                               bead_counts=(2, 0, 1), grid_shape=(16, 16),
-                               cell_um=cell, starts_um=starts, goals_um=goals,
-                               goal_assignment="off", max_steps=30)
+    env = oet_gym.parallel_env(
+        backend="kinematic",
+        safe_distances=TABLE,
+        bead_counts=(2, 0, 1),
+        grid_shape=(16, 16),
+        cell_um=cell,
+        starts_um=starts,
+        goals_um=goals,
+        goal_assignment="off",
+        max_steps=30,
+    )
     expected = [(int(y // cell), int(x // cell)) for x, y in goals]
     rng = np.random.default_rng(0)
     obs, infos = env.reset(seed=0)
@@ -309,8 +344,14 @@ def test_assignment_off_versus_on_for_crossed_goals():
     """Two same-type beads whose listed goals cross: "off" keeps them, "periodic" swaps them."""
     starts = ((25.0, 25.0), (25.0, 135.0))
     goals = ((35.0, 135.0), (35.0, 25.0))  # goal 0 is near bead 1 and vice versa
-    kw = dict(backend="kinematic", safe_distances=TABLE, bead_counts=(2, 0, 0), grid_shape=(16, 16),
-              starts_um=starts, goals_um=goals)
+    kw = dict(
+        backend="kinematic",
+        safe_distances=TABLE,
+        bead_counts=(2, 0, 0),
+        grid_shape=(16, 16),
+        starts_um=starts,
+        goals_um=goals,
+    )
     _, infos = oet_gym.parallel_env(**kw, goal_assignment="off").reset(seed=0)
     s = infos["ps10_0"]["snapshot"]
     assert [tuple(g) for g in s.goals.tolist()] == [(13, 3), (2, 3)]
@@ -320,9 +361,14 @@ def test_assignment_off_versus_on_for_crossed_goals():
 
 
 def test_assignment_once_never_changes_active_goals():
-    env = oet_gym.parallel_env(backend="kinematic", safe_distances=TABLE,
-                               bead_counts=(3, 3, 3), grid_shape=(20, 20),
-                               max_steps=40, goal_assignment="once")
+    env = oet_gym.parallel_env(
+        backend="kinematic",
+        safe_distances=TABLE,
+        bead_counts=(3, 3, 3),
+        grid_shape=(20, 20),
+        max_steps=40,
+        goal_assignment="once",
+    )
     rng = np.random.default_rng(2)
     obs, infos = env.reset(seed=2)
     s0 = next(iter(infos.values()))["snapshot"]

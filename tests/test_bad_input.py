@@ -18,8 +18,13 @@ import oet_gym
 
 #: Explicit safe distances (µm), so that these tests do not depend on the shipped calibration.
 TABLE = ((22.0, 24.5, 27.0), (24.5, 27.0, 29.5), (27.0, 29.5, 32.0))
-SMALL = dict(backend="kinematic", bead_counts=(2, 2, 2), grid_shape=(12, 12), max_steps=30,
-             safe_distances=TABLE)
+SMALL = dict(
+    backend="kinematic",
+    bead_counts=(2, 2, 2),
+    grid_shape=(12, 12),
+    max_steps=30,
+    safe_distances=TABLE,
+)
 AGENT = "ps15_1"
 
 
@@ -144,10 +149,18 @@ def test_gymnasium_envs_refuse_steps_out_of_order(env_id):
     env.step(action)
 
 
-@pytest.mark.parametrize("bad", [
-    np.zeros(5, dtype=np.int64), np.zeros(7, dtype=np.int64), np.zeros((6, 1), dtype=np.int64),
-    np.zeros((2, 3), dtype=np.int64), 0, None, [0, 1],
-])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        np.zeros(5, dtype=np.int64),
+        np.zeros(7, dtype=np.int64),
+        np.zeros((6, 1), dtype=np.int64),
+        np.zeros((2, 3), dtype=np.int64),
+        0,
+        None,
+        [0, 1],
+    ],
+)
 def test_oet_v0_wrong_shaped_action(bad):
     env = gymnasium.make("OET-v0", **SMALL)
     twin = gymnasium.make("OET-v0", **SMALL)
@@ -191,11 +204,14 @@ def test_oet_single_refuses_bad_actions():
 
 
 # ---------------------------------------------------------------- configs
-@pytest.mark.parametrize("overrides", [
-    {"bogus": 1},
-    {"bead_count": (1, 1, 1)},  # typo of bead_counts
-    {"seed": 3},
-])
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {"bogus": 1},
+        {"bead_count": (1, 1, 1)},  # typo of bead_counts
+        {"seed": 3},
+    ],
+)
 def test_unknown_top_level_key(overrides):
     key = next(iter(overrides))
     with pytest.raises(ValueError, match=f"unknown config key.*'{key}'"):
@@ -206,9 +222,14 @@ def test_unknown_top_level_key(overrides):
         gymnasium.make("OET-v0", **SMALL, **overrides)
 
 
-@pytest.mark.parametrize(("section", "key"), [
-    ("physics", "bogus"), ("disturbances", "impurities"), ("rewards", "arival"),
-])
+@pytest.mark.parametrize(
+    ("section", "key"),
+    [
+        ("physics", "bogus"),
+        ("disturbances", "impurities"),
+        ("rewards", "arival"),
+    ],
+)
 def test_unknown_nested_key(section, key):
     with pytest.raises(ValueError, match=f"unknown {section} key.*'{key}'"):
         oet_gym.parallel_env(**SMALL, **{section: {key: 1}})
@@ -216,9 +237,11 @@ def test_unknown_nested_key(section, key):
 
 def test_unknown_bead_type_key():
     with pytest.raises(ValueError, match="'size'"):
-        oet_gym.make_config(bead_types=[{"name": "x", "diameter_um": 10.0, "size": 3}],
-                            bead_counts=(1,),
-                            safe_distances=((20.0,),))
+        oet_gym.make_config(
+            bead_types=[{"name": "x", "diameter_um": 10.0, "size": 3}],
+            bead_counts=(1,),
+            safe_distances=((20.0,),),
+        )
 
 
 def test_bead_type_missing_field():
@@ -265,10 +288,16 @@ OUT_OF_RANGE = [
     ({"disturbances": {"impurity_count": 501}}, "disturbances.impurity_count=501", "[0, 500]"),
     ({"disturbances": {"position_noise_um": 6.0}}, "disturbances.position_noise_um=6.0", "[0, 5]"),
     ({"disturbances": {"brownian": "yes"}}, "disturbances.brownian='yes'", "True or False"),
-    ({"safe_distances": ((0.0, 1, 1), (1, 1, 1), (1, 1, 1))},
-     "safe_distances[0][0]=0.0", "(0, 10000]"),
-    ({"safe_distances": ((20, 21, 22), (20, 20, 20), (22, 20, 20))},
-     "safe_distances[0][1]=21", "symmetric"),
+    (
+        {"safe_distances": ((0.0, 1, 1), (1, 1, 1), (1, 1, 1))},
+        "safe_distances[0][0]=0.0",
+        "(0, 10000]",
+    ),
+    (
+        {"safe_distances": ((20, 21, 22), (20, 20, 20), (22, 20, 20))},
+        "safe_distances[0][1]=21",
+        "symmetric",
+    ),
     ({"safe_distances": "measured"}, "safe_distances='measured'", "'calibrated', 'geometric'"),
     ({"obstacle_cells": ((12, 0),)}, "obstacle_cells[0]=(12, 0)", "12x12 grid"),
 ]
@@ -291,10 +320,15 @@ def test_nan_position_names_the_field(field, k, axis):
         oet_gym.parallel_env(**SMALL, **{field: pos})
 
 
-@pytest.mark.parametrize(("pos", "shown"), [
-    ((-1.0, 50.0), "starts_um[0].x=-1.0"), ((50.0, 120.0), "starts_um[0].y=120.0"),
-    ((50.0,), "starts_um[0]=(50.0,)"), (("a", 50.0), "starts_um[0].x='a'"),
-])
+@pytest.mark.parametrize(
+    ("pos", "shown"),
+    [
+        ((-1.0, 50.0), "starts_um[0].x=-1.0"),
+        ((50.0, 120.0), "starts_um[0].y=120.0"),
+        ((50.0,), "starts_um[0]=(50.0,)"),
+        (("a", 50.0), "starts_um[0].x='a'"),
+    ],
+)
 def test_bad_start_position_names_the_field(pos, shown):
     starts = [pos] + [[15.0 + 20 * i, 15.0 + 20 * i] for i in range(1, 6)]
     with pytest.raises(ValueError) as err:
@@ -347,8 +381,11 @@ def test_start_on_an_obstacle_names_the_agent():
 
 def test_calibrated_table_without_the_pair_says_what_to_do():
     with pytest.raises(ValueError, match="calibrate"):
-        oet_gym.parallel_env(backend="kinematic",
-                             bead_types=[{"name": "cell", "diameter_um": 12.0}], bead_counts=(2,))
+        oet_gym.parallel_env(
+            backend="kinematic",
+            bead_types=[{"name": "cell", "diameter_um": 12.0}],
+            bead_counts=(2,),
+        )
 
 
 def test_config_of_the_wrong_type():
@@ -371,8 +408,12 @@ def test_make_config_never_mutates_its_inputs():
 def test_config_round_trips_through_json():
     import json
 
-    cfg = oet_gym.make_config(**SMALL, obstacle_cells=((1, 2),), disturbances={"impurity_count": 3},
-                              rewards={"arrival": 4.0})
+    cfg = oet_gym.make_config(
+        **SMALL,
+        obstacle_cells=((1, 2),),
+        disturbances={"impurity_count": 3},
+        rewards={"arrival": 4.0},
+    )
     assert oet_gym.make_config(json.loads(json.dumps(cfg.to_dict()))) == cfg
 
 
@@ -389,8 +430,11 @@ def test_section_in_mapping_and_keywords_merge():
 
 # ---------------------------------------------------------------- fuzzing
 JUNK = st.one_of(
-    st.none(), st.booleans(), st.integers(-10**6, 10**6),
-    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=5),
+    st.none(),
+    st.booleans(),
+    st.integers(-(10**6), 10**6),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=5),
     st.lists(st.integers(-3, 3), max_size=3),
     st.dictionaries(st.text(max_size=3), st.integers(), max_size=2),
 )
@@ -400,20 +444,27 @@ VALID = {
     "grid_shape": st.tuples(st.integers(4, 24), st.integers(4, 24)),
     "cell_um": st.floats(5.0, 30.0),
     "max_steps": st.integers(1, 30),
-    "rewards": st.fixed_dictionaries({}, optional={
-        k: st.floats(-5.0, 5.0) for k in ("step_cost", "progress", "arrival", "failure")}),
+    "rewards": st.fixed_dictionaries(
+        {},
+        optional={k: st.floats(-5.0, 5.0) for k in ("step_cost", "progress", "arrival", "failure")},
+    ),
     "goal_assignment": st.sampled_from(["periodic", "once", "off"]),
     "assignment_period": st.integers(1, 6),
     "detour_discount": st.floats(0.0, 1.0),
     "obstacle_weight": st.floats(0.0, 5.0),
-    "disturbances": st.fixed_dictionaries({}, optional={
-        "impurity_count": st.integers(0, 10),
-        "position_noise_um": st.floats(0.0, 3.0),
-        "brownian": st.booleans(),
-        "impurity_radius_um": st.tuples(st.floats(0.1, 4.0), st.floats(4.0, 8.0)),
-    }),
-    "safe_distances": st.one_of(st.sampled_from(["calibrated", "geometric"]),
-                                st.floats(5.0, 45.0).map(lambda d: ((d, d, d),) * 3)),
+    "disturbances": st.fixed_dictionaries(
+        {},
+        optional={
+            "impurity_count": st.integers(0, 10),
+            "position_noise_um": st.floats(0.0, 3.0),
+            "brownian": st.booleans(),
+            "impurity_radius_um": st.tuples(st.floats(0.1, 4.0), st.floats(4.0, 8.0)),
+        },
+    ),
+    "safe_distances": st.one_of(
+        st.sampled_from(["calibrated", "geometric"]),
+        st.floats(5.0, 45.0).map(lambda d: ((d, d, d),) * 3),
+    ),
     "pattern": st.sampled_from(["random", "ring"]),
     "obstacle_cells": st.lists(st.tuples(st.integers(0, 3), st.integers(0, 3)), max_size=6),
     "arrival_tolerance_um": st.floats(0.5, 20.0),
@@ -422,7 +473,8 @@ VALID = {
 FIELDS = set(VALID) | {f.name for f in dataclasses.fields(oet_gym.OETConfig)}
 #: Values just outside the ranges, of the wrong type, or nonsense.
 BAD = st.one_of(
-    JUNK, st.sampled_from([-1, 0, -0.5, 1e9, math.nan, math.inf, (), (0,), (1, 2, 3, 4), "", "x"]),
+    JUNK,
+    st.sampled_from([-1, 0, -0.5, 1e9, math.nan, math.inf, (), (0,), (1, 2, 3, 4), "", "x"]),
     st.dictionaries(st.sampled_from(["bogus", "step_cost", "impurity_count"]), JUNK, max_size=2),
 )
 
@@ -462,10 +514,14 @@ def test_fuzzed_configs_give_a_working_env_or_a_value_error(cfg):
 
 
 BEAD_TYPES = st.fixed_dictionaries(
-    {"name": st.sampled_from(["a", "b-1", "c", "a", "", "x y"]),
-     "diameter_um": st.one_of(st.floats(0.0, 250.0), JUNK)},
-    optional={"force_scale": st.one_of(st.floats(-1.0, 5.0), JUNK),
-              "re_k": st.one_of(st.floats(-1.0, 1.0), JUNK)},
+    {
+        "name": st.sampled_from(["a", "b-1", "c", "a", "", "x y"]),
+        "diameter_um": st.one_of(st.floats(0.0, 250.0), JUNK),
+    },
+    optional={
+        "force_scale": st.one_of(st.floats(-1.0, 5.0), JUNK),
+        "re_k": st.one_of(st.floats(-1.0, 1.0), JUNK),
+    },
 )
 
 
@@ -474,8 +530,13 @@ BEAD_TYPES = st.fixed_dictionaries(
 def test_fuzzed_bead_types_give_a_working_env_or_a_value_error(types, r_s):
     n = len(types)
     try:
-        env = oet_gym.parallel_env(backend="kinematic", bead_types=types, bead_counts=(1,) * n,
-                                   grid_shape=(12, 12), safe_distances=((r_s,) * n,) * n)
+        env = oet_gym.parallel_env(
+            backend="kinematic",
+            bead_types=types,
+            bead_counts=(1,) * n,
+            grid_shape=(12, 12),
+            safe_distances=((r_s,) * n,) * n,
+        )
     except ValueError:
         return
     exercise(env)
@@ -483,13 +544,19 @@ def test_fuzzed_bead_types_give_a_working_env_or_a_value_error(types, r_s):
 
 ids = st.sampled_from(["ps10_0", "ps10_1", "ps15_0", "ps15_1", "ps20_0", "ps20_1"])
 BAD_IDS = st.one_of(st.sampled_from(["ps10_2", "ps25_0", "", "agent"]), st.integers(0, 5))
-GOOD_VALUES = st.one_of(st.integers(0, 8), st.integers(0, 8).map(np.int64),
-                        st.integers(0, 8).map(np.array))
+GOOD_VALUES = st.one_of(
+    st.integers(0, 8), st.integers(0, 8).map(np.int64), st.integers(0, 8).map(np.array)
+)
 BAD_VALUES = st.one_of(
-    st.integers(-10**9, -1), st.integers(9, 10**9), st.text(max_size=3), st.none(),
-    st.floats(0.0, 8.0).map(lambda x: math.floor(x) + 0.5), st.just(np.array([1, 2])),
+    st.integers(-(10**9), -1),
+    st.integers(9, 10**9),
+    st.text(max_size=3),
+    st.none(),
+    st.floats(0.0, 8.0).map(lambda x: math.floor(x) + 0.5),
+    st.just(np.array([1, 2])),
     st.just(math.nan),
-    st.just([3]), st.just(np.int64(-1)),
+    st.just([3]),
+    st.just(np.int64(-1)),
 )
 
 
@@ -526,9 +593,16 @@ def test_fuzzed_action_streams(stream):
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.lists(st.one_of(st.lists(st.integers(-2, 10), min_size=6, max_size=6),
-                          st.lists(st.integers(0, 8), min_size=0, max_size=8)),
-                min_size=1, max_size=15))
+@given(
+    st.lists(
+        st.one_of(
+            st.lists(st.integers(-2, 10), min_size=6, max_size=6),
+            st.lists(st.integers(0, 8), min_size=0, max_size=8),
+        ),
+        min_size=1,
+        max_size=15,
+    )
+)
 def test_fuzzed_joint_actions_on_oet_v0(stream):
     env = gymnasium.make("OET-v0", **SMALL).unwrapped
     twin = gymnasium.make("OET-v0", **SMALL).unwrapped

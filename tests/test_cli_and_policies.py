@@ -15,9 +15,22 @@ from tests.conftest import SMALL
 def test_demo_writes_animation_and_metrics(tmp_path):
     out = tmp_path / "demo"
     proc = subprocess.run(
-        [sys.executable, "-m", "oet_gym.cli", "demo", "--backend", "kinematic", "--max-steps", "8",
-         "--out", str(out), "--quiet"],
-        capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "oet_gym.cli",
+            "demo",
+            "--backend",
+            "kinematic",
+            "--max-steps",
+            "8",
+            "--out",
+            str(out),
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert proc.returncode == 0, proc.stderr
     assert "success=" in proc.stdout and "arrived=" in proc.stdout
@@ -30,8 +43,12 @@ def test_demo_writes_animation_and_metrics(tmp_path):
 
 def test_cli_help_for_every_subcommand():
     for args in (["--help"], ["demo", "--help"]):
-        proc = subprocess.run([sys.executable, "-m", "oet_gym.cli", *args], capture_output=True, text=True,
-                              timeout=120)
+        proc = subprocess.run(
+            [sys.executable, "-m", "oet_gym.cli", *args],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert proc.returncode == 0 and "usage" in proc.stdout.lower()
 
 
@@ -42,7 +59,7 @@ def test_make_policy_unknown_name_lists_known():
 
 def test_policy_needs_snapshot_in_infos():
     env = oet_gym.parallel_env(**SMALL)
-    obs, infos = env.reset(seed=0)
+    obs, _ = env.reset(seed=0)
     with pytest.raises(ValueError, match="snapshot"):
         GreedyPolicy().act(obs, {a: {} for a in obs})
 

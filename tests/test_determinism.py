@@ -15,8 +15,13 @@ import oet_gym
 N_STEPS = 200
 #: Explicit safe distances (µm), so that these tests do not depend on the shipped calibration.
 TABLE = ((22.0, 24.5, 27.0), (24.5, 27.0, 29.5), (27.0, 29.5, 32.0))
-BASE = dict(backend="kinematic", bead_counts=(3, 3, 3), grid_shape=(16, 16), max_steps=200,
-            safe_distances=TABLE)
+BASE = dict(
+    backend="kinematic",
+    bead_counts=(3, 3, 3),
+    grid_shape=(16, 16),
+    max_steps=200,
+    safe_distances=TABLE,
+)
 VARIANTS = {
     "plain": {},
     "impurities+noise": {"disturbances": {"impurity_count": 5, "position_noise_um": 0.8}},

@@ -26,10 +26,10 @@ def test_min_distance_during_moves_hand_values():
 
 def test_swept_predicate_catches_a_crossing_the_end_points_miss():
     table = np.array([[21.0]])
-    start = np.array([[20.0, 20.0], [30.0, 40.0]])   # cells (1,1) and (3,2) at 10 µm
-    end = np.array([[30.0, 20.0], [20.0, 40.0]])     # one moves right, the other left
+    start = np.array([[20.0, 20.0], [30.0, 40.0]])  # cells (1,1) and (3,2) at 10 µm
+    end = np.array([[30.0, 20.0], [20.0, 40.0]])  # one moves right, the other left
     types = np.array([0, 0])
-    assert conflict_pairs(end, types, table) == []    # 22.4 µm apart at the end
+    assert conflict_pairs(end, types, table) == []  # 22.4 µm apart at the end
     assert min_distance_during_moves(start[0], end[0], start[1], end[1]) == pytest.approx(20.0)
     assert conflict_pairs(start, types, table, end=end) == [(0, 1)]
 
@@ -37,8 +37,12 @@ def test_swept_predicate_catches_a_crossing_the_end_points_miss():
 def test_env_fails_beads_whose_traps_cross_closer_than_r_s():
     r_s = ((21.0, 21.0, 21.0),) * 3
     env = oet_gym.parallel_env(
-        backend="kinematic", safe_distances=r_s, bead_counts=(2, 0, 0), grid_shape=(8, 8),
-        starts_um=((25.0, 25.0), (35.0, 45.0)), goals_um=((75.0, 75.0), (5.0, 75.0)),
+        backend="kinematic",
+        safe_distances=r_s,
+        bead_counts=(2, 0, 0),
+        grid_shape=(8, 8),
+        starts_um=((25.0, 25.0), (35.0, 45.0)),
+        goals_um=((75.0, 75.0), (5.0, 75.0)),
         goal_assignment="off",
     )
     env.reset(seed=0)
@@ -77,6 +81,8 @@ def test_geometric_estimate_matches_ring_geometry():
     cfg = oet_gym.make_config(safe_distances="geometric")
     ph = cfg.physics
     a, b = cfg.bead_types[0], cfg.bead_types[2]
-    expected = max(ph.ring_outer_radius(b) + a.radius_um, ph.ring_outer_radius(a) + b.radius_um) + 2.0
+    expected = (
+        max(ph.ring_outer_radius(b) + a.radius_um, ph.ring_outer_radius(a) + b.radius_um) + 2.0
+    )
     assert resolve_safe_distances(cfg)[0, 2] == pytest.approx(expected)
     assert math.isfinite(expected)

@@ -19,8 +19,11 @@ from oet_gym.task.occupancy import project_to_patch
 from oet_gym.task.snapshot import ACTIVE, ARRIVED, COLLIDED, ESCAPED
 
 CELL = 10.0
-TYPES = ({"name": "ps10", "diameter_um": 10.0}, {"name": "ps15", "diameter_um": 15.0},
-         {"name": "ps20", "diameter_um": 20.0})
+TYPES = (
+    {"name": "ps10", "diameter_um": 10.0},
+    {"name": "ps15", "diameter_um": 15.0},
+    {"name": "ps20", "diameter_um": 20.0},
+)
 #: Explicit safe distances in µm, chosen as round multiples of half a cell.
 R_S = ((20.0, 25.0, 30.0), (25.0, 30.0, 35.0), (30.0, 35.0, 40.0))
 REWARDS = {"step_cost": 0.25, "progress": 2.0, "arrival": 10.0, "failure": -5.0}
@@ -179,9 +182,15 @@ def test_action_moves_trap_one_cell_in_documented_direction(action):
     a = ids[(0, 0)]
     assert cell_of(infos, a) == (3, 3)
     expected = {
-        Action.STOP: (3, 3), Action.UP: (2, 3), Action.DOWN: (4, 3), Action.LEFT: (3, 2),
-        Action.RIGHT: (3, 4), Action.UP_LEFT: (2, 2), Action.UP_RIGHT: (2, 4),
-        Action.DOWN_LEFT: (4, 2), Action.DOWN_RIGHT: (4, 4),
+        Action.STOP: (3, 3),
+        Action.UP: (2, 3),
+        Action.DOWN: (4, 3),
+        Action.LEFT: (3, 2),
+        Action.RIGHT: (3, 4),
+        Action.UP_LEFT: (2, 2),
+        Action.UP_RIGHT: (2, 4),
+        Action.DOWN_LEFT: (4, 2),
+        Action.DOWN_RIGHT: (4, 4),
     }[action]
     obs, _rew, term, trunc, infos = env.step({a: int(action)})
     s = snap(infos)
@@ -218,17 +227,20 @@ A . . . . .
 """
 
 
-@pytest.mark.parametrize(("action", "expected", "invalid"), [
-    (Action.UP, (0, 0), True),
-    (Action.LEFT, (0, 0), True),
-    (Action.UP_LEFT, (0, 0), True),
-    (Action.UP_RIGHT, (0, 0), True),
-    (Action.DOWN_LEFT, (0, 0), True),
-    (Action.RIGHT, (0, 1), False),
-    (Action.DOWN, (1, 0), False),
-    (Action.DOWN_RIGHT, (1, 1), False),
-    (Action.STOP, (0, 0), False),
-])
+@pytest.mark.parametrize(
+    ("action", "expected", "invalid"),
+    [
+        (Action.UP, (0, 0), True),
+        (Action.LEFT, (0, 0), True),
+        (Action.UP_LEFT, (0, 0), True),
+        (Action.UP_RIGHT, (0, 0), True),
+        (Action.DOWN_LEFT, (0, 0), True),
+        (Action.RIGHT, (0, 1), False),
+        (Action.DOWN, (1, 0), False),
+        (Action.DOWN_RIGHT, (1, 1), False),
+        (Action.STOP, (0, 0), False),
+    ],
+)
 def test_move_off_the_grid_holds_the_trap_and_is_flagged(action, expected, invalid):
     env, _, _, ids = world(CORNER_WORLD)
     a = ids[(0, 0)]
@@ -454,14 +466,17 @@ REWARD_WORLD = """
 """
 
 
-@pytest.mark.parametrize(("action", "gain"), [
-    (Action.RIGHT, 1.0),                       # 4 → 3 cells
-    (Action.LEFT, -1.0),                       # 4 → 5
-    (Action.STOP, 0.0),
-    (Action.UP, 4.0 - math.hypot(1, 4)),       # off the line: 4 → √17
-    (Action.DOWN_RIGHT, 4.0 - math.hypot(1, 3)),
-    (Action.UP_LEFT, 4.0 - math.hypot(1, 5)),
-])
+@pytest.mark.parametrize(
+    ("action", "gain"),
+    [
+        (Action.RIGHT, 1.0),  # 4 → 3 cells
+        (Action.LEFT, -1.0),  # 4 → 5
+        (Action.STOP, 0.0),
+        (Action.UP, 4.0 - math.hypot(1, 4)),  # off the line: 4 → √17
+        (Action.DOWN_RIGHT, 4.0 - math.hypot(1, 3)),
+        (Action.UP_LEFT, 4.0 - math.hypot(1, 5)),
+    ],
+)
 def test_reward_is_minus_step_cost_plus_progress_times_distance_gained(action, gain):
     env, _, _, ids = world(REWARD_WORLD)
     a = ids[(0, 0)]
@@ -578,9 +593,13 @@ def test_own_footprint_is_not_in_own_map_and_position_is_the_centre():
 
 
 def test_position_channel_is_one_hot_at_the_patch_centre_everywhere():
-    env = oet_gym.parallel_env(backend="kinematic", safe_distances=R_S,
-                               bead_counts=(3, 2, 2), grid_shape=(12, 15),
-                               max_steps=20)
+    env = oet_gym.parallel_env(
+        backend="kinematic",
+        safe_distances=R_S,
+        bead_counts=(3, 2, 2),
+        grid_shape=(12, 15),
+        max_steps=20,
+    )
     for seed in range(5):
         obs, _ = env.reset(seed=seed)
         for a, o in obs.items():
@@ -590,9 +609,14 @@ def test_position_channel_is_one_hot_at_the_patch_centre_everywhere():
 
 
 def test_occupancy_matches_brute_force_on_random_layouts():
-    env = oet_gym.parallel_env(backend="kinematic", safe_distances=R_S,
-                               bead_counts=(3, 3, 2), grid_shape=(14, 13),
-                               max_steps=20, obstacle_cells=((3, 3), (7, 8), (10, 2)))
+    env = oet_gym.parallel_env(
+        backend="kinematic",
+        safe_distances=R_S,
+        bead_counts=(3, 3, 2),
+        grid_shape=(14, 13),
+        max_steps=20,
+        obstacle_cells=((3, 3), (7, 8), (10, 2)),
+    )
     rng = np.random.default_rng(1)
     for seed in range(4):
         obs, infos = env.reset(seed=seed)
@@ -686,9 +710,14 @@ def test_mask_blocks_moves_into_another_beads_footprint():
 
 def test_masked_single_moves_never_fail_on_random_layouts():
     """One bead at a time takes a random allowed move: it never fails and is never held."""
-    env = oet_gym.parallel_env(backend="kinematic", safe_distances=R_S,
-                               bead_counts=(2, 2, 2), grid_shape=(14, 14),
-                               max_steps=60, obstacle_cells=((6, 6), (6, 7)))
+    env = oet_gym.parallel_env(
+        backend="kinematic",
+        safe_distances=R_S,
+        bead_counts=(2, 2, 2),
+        grid_shape=(14, 14),
+        max_steps=60,
+        obstacle_cells=((6, 6), (6, 7)),
+    )
     rng = np.random.default_rng(3)
     obs, infos = env.reset(seed=3)
     for _ in range(40):
@@ -751,8 +780,9 @@ def test_projection_lies_on_the_ray_towards_the_goal(shape):
     h, w = shape
     c = np.array([h // 2, w // 2])
     lo, hi = -c, np.array([h - 1, w - 1]) - c
-    rels = np.array([(dr, dc) for dr in range(-2 * h, 2 * h + 1)
-                     for dc in range(-2 * w, 2 * w + 1)])
+    rels = np.array(
+        [(dr, dc) for dr in range(-2 * h, 2 * h + 1) for dc in range(-2 * w, 2 * w + 1)]
+    )
     got = project_to_patch(rels, shape) - c
     for rel, p in zip(rels, got, strict=True):
         if ((rel >= lo) & (rel <= hi)).all():
@@ -795,8 +825,14 @@ def test_arrival_on_the_last_step_terminates_rather_than_truncates():
 def test_gymnasium_env_truncates_at_max_steps():
     import gymnasium
 
-    env = gymnasium.make("OET-v0", backend="kinematic", safe_distances=R_S, bead_counts=(1, 1, 1),
-                         grid_shape=(16, 16), max_steps=4)
+    env = gymnasium.make(
+        "OET-v0",
+        backend="kinematic",
+        safe_distances=R_S,
+        bead_counts=(1, 1, 1),
+        grid_shape=(16, 16),
+        max_steps=4,
+    )
     env.reset(seed=0)
     for k in range(4):
         _, _, term, trunc, _ = env.step(np.zeros(3, dtype=np.int64))
@@ -812,8 +848,18 @@ def test_snapshot_is_shared_read_only_and_indexable():
     assert len({id(i["snapshot"]) for i in infos.values()}) == 1
     s = snap(infos)
     assert isinstance(s, oet_gym.TaskSnapshot)
-    for name in ("agent_types", "cells", "trap_positions_um", "bead_positions_um", "goals",
-                 "status", "obstacle_cells", "debris", "safe_distances", "bead_radii"):
+    for name in (
+        "agent_types",
+        "cells",
+        "trap_positions_um",
+        "bead_positions_um",
+        "goals",
+        "status",
+        "obstacle_cells",
+        "debris",
+        "safe_distances",
+        "bead_radii",
+    ):
         arr = getattr(s, name)
         assert isinstance(arr, np.ndarray) and not arr.flags.writeable, name
         with pytest.raises(ValueError):
@@ -853,8 +899,15 @@ def test_observation_space_contains_every_observation():
 # ---------------------------------------------------------------- invariants on random runs
 def run_random(seed, n_steps, **overrides):
     """Yield (previous snapshot, step outputs) of a masked-random run that resets on episode end."""
-    kw = dict(backend="kinematic", bead_counts=(3, 3, 3), grid_shape=(16, 16), max_steps=40,
-              rewards=REWARDS, safe_distances=R_S, obstacle_cells=((5, 5), (5, 6), (10, 11)))
+    kw = dict(
+        backend="kinematic",
+        bead_counts=(3, 3, 3),
+        grid_shape=(16, 16),
+        max_steps=40,
+        rewards=REWARDS,
+        safe_distances=R_S,
+        obstacle_cells=((5, 5), (5, 6), (10, 11)),
+    )
     kw.update(overrides)
     env = oet_gym.parallel_env(**kw)
     rng = np.random.default_rng(seed)
@@ -929,10 +982,13 @@ def test_occupancy_and_mask_match_brute_force_with_impurities():
 
 
 def test_no_bead_starts_inside_an_impurity():
-    env = oet_gym.parallel_env(backend="kinematic", safe_distances=R_S,
-                               bead_counts=(3, 3, 3), grid_shape=(16, 16),
-                               disturbances={"impurity_count": 5, "brownian": False,
-                                             "impurity_drift_um_s": (0.0, 0.0)})
+    env = oet_gym.parallel_env(
+        backend="kinematic",
+        safe_distances=R_S,
+        bead_counts=(3, 3, 3),
+        grid_shape=(16, 16),
+        disturbances={"impurity_count": 5, "brownian": False, "impurity_drift_um_s": (0.0, 0.0)},
+    )
     h, w = 16, 16
     for seed in range(20):
         obs, _ = env.reset(seed=seed)
@@ -944,10 +1000,14 @@ def test_no_bead_starts_inside_an_impurity():
 
 def test_a_drifting_impurity_reaching_a_bead_is_a_collision():
     """Stopped beads fail only when a drifting impurity's inflated disc covers their trap."""
-    env = oet_gym.parallel_env(backend="kinematic", safe_distances=R_S,
-                               bead_counts=(3, 3, 3), grid_shape=(16, 16),
-                               disturbances={"impurity_count": 8, "brownian": False,
-                                             "impurity_drift_um_s": (20.0, 40.0)}, max_steps=40)
+    env = oet_gym.parallel_env(
+        backend="kinematic",
+        safe_distances=R_S,
+        bead_counts=(3, 3, 3),
+        grid_shape=(16, 16),
+        disturbances={"impurity_count": 8, "brownian": False, "impurity_drift_um_s": (20.0, 40.0)},
+        max_steps=40,
+    )
     collisions = 0
     for seed in range(3):
         _, infos = env.reset(seed=seed)

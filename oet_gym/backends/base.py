@@ -64,8 +64,14 @@ class BackendState:
     events: tuple[PhysicalEvent, ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
-        for name in ("bead_positions", "trap_positions", "trapped", "trap_on",
-                     "debris_positions", "debris_radii"):
+        for name in (
+            "bead_positions",
+            "trap_positions",
+            "trapped",
+            "trap_on",
+            "debris_positions",
+            "debris_radii",
+        ):
             arr = np.array(getattr(self, name), copy=True)
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)

@@ -44,15 +44,21 @@ def spawn_impurities(
     ph = config.physics
     w, h = config.workspace_um
     beads = np.asarray(bead_positions, dtype=np.float64).reshape(-1, 2)
-    ring_out = np.array([ph.ring_outer_radius(b) for b in config.bead_types])[np.asarray(bead_types, dtype=np.int64)]
+    ring_out = np.array([ph.ring_outer_radius(b) for b in config.bead_types])[
+        np.asarray(bead_types, dtype=np.int64)
+    ]
     radii = rng.uniform(*d.impurity_radius_um, size=k)
     speed = rng.uniform(*d.impurity_drift_um_s, size=k)
     angle = rng.uniform(0.0, 2.0 * np.pi, size=k)
     placed: list[np.ndarray] = []
     for i, r in enumerate(radii.tolist()):
         if 2 * r >= min(w, h):
-            raise ValueError(f"impurity radius {r:.3g} µm does not fit the {w:g}×{h:g} µm workspace")
-        cand = np.column_stack([rng.uniform(r, w - r, _SPAWN_TRIES), rng.uniform(r, h - r, _SPAWN_TRIES)])
+            raise ValueError(
+                f"impurity radius {r:.3g} µm does not fit the {w:g}×{h:g} µm workspace"
+            )
+        cand = np.column_stack(
+            [rng.uniform(r, w - r, _SPAWN_TRIES), rng.uniform(r, h - r, _SPAWN_TRIES)]
+        )
         ok = np.ones(_SPAWN_TRIES, dtype=bool)
         if len(beads):
             dist = np.linalg.norm(cand[:, None, :] - beads[None, :, :], axis=-1)

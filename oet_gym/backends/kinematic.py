@@ -35,18 +35,30 @@ class KinematicBackend:
         self._debris_v = np.zeros((0, 2))
         self._time = 0.0
 
-    def reset(self, bead_positions: np.ndarray, bead_types: np.ndarray, rng: np.random.Generator) -> BackendState:
+    def reset(
+        self, bead_positions: np.ndarray, bead_types: np.ndarray, rng: np.random.Generator
+    ) -> BackendState:
         """Place beads and traps at ``bead_positions``; spawn impurities."""
         bead_positions = np.asarray(bead_positions, dtype=np.float64)
-        if bead_positions.ndim != 2 or bead_positions.shape[1] != 2 or not np.isfinite(bead_positions).all():
-            raise ValueError(f"bead_positions must be a finite (N, 2) array, got shape {bead_positions.shape}")
+        if (
+            bead_positions.ndim != 2
+            or bead_positions.shape[1] != 2
+            or not np.isfinite(bead_positions).all()
+        ):
+            raise ValueError(
+                f"bead_positions must be a finite (N, 2) array, got shape {bead_positions.shape}"
+            )
         self._types = np.asarray(bead_types, dtype=np.int64)
         self._traps = bead_positions.copy()
         self._beads = bead_positions.copy()
         self._on = np.ones(len(bead_positions), dtype=bool)
         self._time = 0.0
         imp = spawn_impurities(self.config, bead_positions, self._types, rng)
-        self._debris, self._debris_r, self._debris_v = imp.positions.copy(), imp.radii, imp.velocities.copy()
+        self._debris, self._debris_r, self._debris_v = (
+            imp.positions.copy(),
+            imp.radii,
+            imp.velocities.copy(),
+        )
         self._noise(rng)
         return self._state(())
 
@@ -54,7 +66,9 @@ class KinematicBackend:
         """Jump switched-on traps (and their beads) to ``trap_targets``; drift impurities."""
         trap_targets = np.asarray(trap_targets, dtype=np.float64)
         if trap_targets.shape != self._traps.shape or not np.isfinite(trap_targets).all():
-            raise ValueError(f"trap_targets must be a finite {self._traps.shape} array, got {trap_targets.shape}")
+            raise ValueError(
+                f"trap_targets must be a finite {self._traps.shape} array, got {trap_targets.shape}"
+            )
         dt = self.config.control_period_s
         self._traps[self._on] = trap_targets[self._on]
         self._noise(rng)
@@ -63,13 +77,19 @@ class KinematicBackend:
             self._debris += self._debris_v * dt
             if d.brownian:
                 diff = np.array([self.config.physics.diffusion(r) for r in self._debris_r])
-                self._debris += rng.normal(size=self._debris.shape) * np.sqrt(2.0 * diff * dt)[:, None]
+                self._debris += (
+                    rng.normal(size=self._debris.shape) * np.sqrt(2.0 * diff * dt)[:, None]
+                )
             w, h = self.config.workspace_um
             for ax, size in ((0, w), (1, h)):
                 lo, hi = self._debris_r, size - self._debris_r
                 low, high = self._debris[:, ax] < lo, self._debris[:, ax] > hi
-                self._debris[:, ax] = np.where(low, 2 * lo - self._debris[:, ax], self._debris[:, ax])
-                self._debris[:, ax] = np.where(high, 2 * hi - self._debris[:, ax], self._debris[:, ax])
+                self._debris[:, ax] = np.where(
+                    low, 2 * lo - self._debris[:, ax], self._debris[:, ax]
+                )
+                self._debris[:, ax] = np.where(
+                    high, 2 * hi - self._debris[:, ax], self._debris[:, ax]
+                )
                 self._debris_v[low | high, ax] *= -1.0
                 self._debris[:, ax] = np.clip(self._debris[:, ax], lo, hi)
         self._time += dt

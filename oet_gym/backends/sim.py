@@ -18,6 +18,7 @@ from oet_gym.sim.world import RunResult, World
 
 __all__ = ["SimBackend"]
 
+
 class SimBackend:
     """The simulated chip behind the :class:`~oet_gym.backends.base.Backend` protocol.
 

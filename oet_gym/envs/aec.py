@@ -13,8 +13,11 @@ from oet_gym.envs.parallel import OETParallelEnv
 __all__ = ["env"]
 
 
-def env(config: OETConfig | dict[str, Any] | None = None, render_mode: str | None = None,
-        **overrides: Any) -> AECEnv:
+def env(
+    config: OETConfig | dict[str, Any] | None = None,
+    render_mode: str | None = None,
+    **overrides: Any,
+) -> AECEnv:
     """The PettingZoo AEC env: agents act in turn, the joint step runs after the last one.
 
     Built with :func:`pettingzoo.utils.conversions.parallel_to_aec` over

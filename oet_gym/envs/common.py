@@ -39,15 +39,21 @@ def check_action(action: Any, who: str) -> int:
     value = action
     if isinstance(value, np.ndarray):
         if value.shape not in ((), (1,)):
-            raise ValueError(f"action for {who} must be a single integer, got an array of shape {value.shape}")
+            raise ValueError(
+                f"action for {who} must be a single integer, got an array of shape {value.shape}"
+            )
         value = value.reshape(()).item()
     if isinstance(value, bool | np.bool_):
-        raise ValueError(f"action for {who} must be an integer in [0, {N_ACTIONS}), got the bool {action!r}")
+        raise ValueError(
+            f"action for {who} must be an integer in [0, {N_ACTIONS}), got the bool {action!r}"
+        )
     if not isinstance(value, numbers.Integral):
         if isinstance(value, numbers.Real) and float(value).is_integer():
             value = int(value)
         else:
-            raise ValueError(f"action for {who} must be an integer in [0, {N_ACTIONS}), got {action!r}")
+            raise ValueError(
+                f"action for {who} must be an integer in [0, {N_ACTIONS}), got {action!r}"
+            )
     value = int(value)
     if not 0 <= value < N_ACTIONS:
         raise ValueError(f"action for {who} must be an integer in [0, {N_ACTIONS}), got {value}")

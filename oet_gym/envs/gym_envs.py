@@ -23,13 +23,20 @@ _METADATA = {"render_modes": ["rgb_array", "ansi"], "render_fps": 4}
 class _TaskEnv(gym.Env):
     """Shared set-up of the Gymnasium adapters."""
 
-    metadata = _METADATA  # noqa: RUF012
+    metadata = _METADATA
 
-    def __init__(self, config: OETConfig | dict[str, Any] | None, render_mode: str | None,
-                 overrides: dict[str, Any]) -> None:
+    def __init__(
+        self,
+        config: OETConfig | dict[str, Any] | None,
+        render_mode: str | None,
+        overrides: dict[str, Any],
+    ) -> None:
         self.config = make_config(config, **overrides)
         if render_mode is not None and render_mode not in _METADATA["render_modes"]:
-            raise ValueError(f"render_mode={render_mode!r} is invalid: allowed {_METADATA['render_modes']} or None")
+            raise ValueError(
+                f"render_mode={render_mode!r} is invalid: "
+                f"allowed {_METADATA['render_modes']} or None"
+            )
         self.render_mode = render_mode
         self.backend = make_backend(self.config)
         self.task = OETTask(self.config, self.backend)
@@ -87,8 +94,12 @@ class OETEnv(_TaskEnv):
     * v0: initial release.
     """
 
-    def __init__(self, config: OETConfig | dict[str, Any] | None = None, render_mode: str | None = None,
-                 **overrides: Any) -> None:
+    def __init__(
+        self,
+        config: OETConfig | dict[str, Any] | None = None,
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
         """Build the env (see the class docstring)."""
         super().__init__(config, render_mode, overrides)
         n = self.config.n_beads
@@ -106,8 +117,9 @@ class OETEnv(_TaskEnv):
         )
         self.action_space = spaces.MultiDiscrete([N_ACTIONS] * n)
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
-              ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """Start an episode."""
         super().reset(seed=seed)
         self._last = self.task.reset(self.np_random)
@@ -128,17 +140,28 @@ class OETEnv(_TaskEnv):
         elif isinstance(action, list | tuple):
             shape, items = (len(action),), list(action)
         else:
-            raise ValueError(f"action must have shape ({n},) (one int per bead), got {type(action).__name__} {action!r}")
+            raise ValueError(
+                f"action must have shape ({n},) (one int per bead), "
+                f"got {type(action).__name__} {action!r}"
+            )
         if shape != (n,):
             raise ValueError(f"action must have shape ({n},) (one per bead), got {shape}")
-        joint = np.array([check_action(a, self.config.agent_ids[i]) for i, a in enumerate(items)], dtype=np.int64)
+        joint = np.array(
+            [check_action(a, self.config.agent_ids[i]) for i, a in enumerate(items)], dtype=np.int64
+        )
         result = self.task.step(joint, self.np_random)
         self._last = result
         active = result.snapshot.status == ACTIVE
         terminated = not active.any()
         truncated = bool(result.truncated and not terminated)
         self._done = terminated or truncated
-        return self._obs(result), float(result.rewards.sum()), terminated, truncated, self._info(result)
+        return (
+            self._obs(result),
+            float(result.rewards.sum()),
+            terminated,
+            truncated,
+            self._info(result),
+        )
 
     def _obs(self, r: TaskStep) -> dict[str, np.ndarray]:
         s = r.snapshot
@@ -192,8 +215,12 @@ class OETSingleEnv(_TaskEnv):
     * v0: initial release.
     """
 
-    def __init__(self, config: OETConfig | dict[str, Any] | None = None, render_mode: str | None = None,
-                 **overrides: Any) -> None:
+    def __init__(
+        self,
+        config: OETConfig | dict[str, Any] | None = None,
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
         """Build the env (see the class docstring)."""
         super().__init__(config, render_mode, overrides)
         self.observation_space = observation_dict_space(self.config)
@@ -205,8 +232,9 @@ class OETSingleEnv(_TaskEnv):
         """Id of the controlled bead."""
         return self.config.agent_ids[self.agent_index]
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
-              ) -> tuple[dict[str, Any], dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, Any], dict[str, Any]]:
         """Start an episode and draw the controlled bead."""
         super().reset(seed=seed)
         self._last = self.task.reset(self.np_random)
@@ -230,7 +258,13 @@ class OETSingleEnv(_TaskEnv):
         terminated = bool(result.snapshot.status[i] != ACTIVE)
         truncated = bool(result.truncated and not terminated)
         self._done = terminated or truncated
-        return self._obs(result), float(result.rewards[i]), terminated, truncated, self._info(result)
+        return (
+            self._obs(result),
+            float(result.rewards[i]),
+            terminated,
+            truncated,
+            self._info(result),
+        )
 
     def _obs(self, r: TaskStep) -> dict[str, Any]:
         s, i = r.snapshot, self.agent_index

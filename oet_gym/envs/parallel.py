@@ -79,12 +79,19 @@ class OETParallelEnv(ParallelEnv):
         "is_parallelizable": True,
     }
 
-    def __init__(self, config: OETConfig | dict[str, Any] | None = None, render_mode: str | None = None,
-                 **overrides: Any) -> None:
+    def __init__(
+        self,
+        config: OETConfig | dict[str, Any] | None = None,
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
         """Build the env from a config and/or keyword overrides (see the class docstring)."""
         self.config = make_config(config, **overrides)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode={render_mode!r} is invalid: allowed {self.metadata['render_modes']} or None")
+            raise ValueError(
+                f"render_mode={render_mode!r} is invalid: "
+                f"allowed {self.metadata['render_modes']} or None"
+            )
         self.render_mode = render_mode
         self.backend = make_backend(self.config)
         self.task = OETTask(self.config, self.backend)
@@ -117,8 +124,9 @@ class OETParallelEnv(ParallelEnv):
         return self._np_random
 
     # ------------------------------------------------------------------ API
-    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None
-              ) -> tuple[dict[AgentID, Any], dict[AgentID, dict[str, Any]]]:
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[AgentID, Any], dict[AgentID, dict[str, Any]]]:
         """Start an episode; ``seed`` reseeds the env's generator."""
         if seed is not None or self._np_random is None:
             self._np_random, _ = seeding.np_random(seed)
@@ -127,8 +135,13 @@ class OETParallelEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         return self._observations(result, self.agents), self._infos(result, self.agents)
 
-    def step(self, actions: dict[AgentID, Any]) -> tuple[
-        dict[AgentID, Any], dict[AgentID, float], dict[AgentID, bool], dict[AgentID, bool],
+    def step(
+        self, actions: dict[AgentID, Any]
+    ) -> tuple[
+        dict[AgentID, Any],
+        dict[AgentID, float],
+        dict[AgentID, bool],
+        dict[AgentID, bool],
         dict[AgentID, dict[str, Any]],
     ]:
         """Move every active agent's trap by its action (missing agents STOP).
@@ -140,9 +153,13 @@ class OETParallelEnv(ParallelEnv):
         if self._last is None:
             raise RuntimeError("step() called before reset()")
         if not self.agents:
-            raise RuntimeError("step() called after the episode ended (no agents left); call reset()")
+            raise RuntimeError(
+                "step() called after the episode ended (no agents left); call reset()"
+            )
         if not isinstance(actions, dict):
-            raise ValueError(f"actions must be a dict {{agent_id: action}}, got {type(actions).__name__}")
+            raise ValueError(
+                f"actions must be a dict {{agent_id: action}}, got {type(actions).__name__}"
+            )
         joint = np.zeros(len(self.possible_agents), dtype=np.int64)
         for agent, action in actions.items():
             if agent not in self._index:
@@ -157,7 +174,9 @@ class OETParallelEnv(ParallelEnv):
         terminations = {a: bool(result.terminated[self._index[a]]) for a in acting}
         truncations = {a: bool(result.truncated and not terminations[a]) for a in acting}
         status = result.snapshot.status
-        self.agents = [a for a in acting if status[self._index[a]] == ACTIVE and not result.truncated]
+        self.agents = [
+            a for a in acting if status[self._index[a]] == ACTIVE and not result.truncated
+        ]
         return obs, rewards, terminations, truncations, infos
 
     def render(self) -> np.ndarray | str | None:
@@ -177,12 +196,14 @@ class OETParallelEnv(ParallelEnv):
         return self._last.maps.copy()
 
     @property
-    def snapshot(self):  # noqa: ANN201 - TaskSnapshot; kept for debugging, policies use infos
+    def snapshot(self):
         """The latest :class:`~oet_gym.task.snapshot.TaskSnapshot` (read-only)."""
         return None if self._last is None else self._last.snapshot
 
     # ------------------------------------------------------------------ packing
-    def _observations(self, result: TaskStep, agents: list[AgentID]) -> dict[AgentID, dict[str, Any]]:
+    def _observations(
+        self, result: TaskStep, agents: list[AgentID]
+    ) -> dict[AgentID, dict[str, Any]]:
         snap = result.snapshot
         out = {}
         for a in agents:
@@ -209,7 +230,10 @@ class OETParallelEnv(ParallelEnv):
         }
 
 
-def parallel_env(config: OETConfig | dict[str, Any] | None = None, render_mode: str | None = None,
-                 **overrides: Any) -> OETParallelEnv:
+def parallel_env(
+    config: OETConfig | dict[str, Any] | None = None,
+    render_mode: str | None = None,
+    **overrides: Any,
+) -> OETParallelEnv:
     """The PettingZoo ParallelEnv (see :class:`OETParallelEnv`)."""
     return OETParallelEnv(config, render_mode=render_mode, **overrides)

@@ -3,4 +3,13 @@
 from oet_gym.task.core import OETTask, TaskStep
 from oet_gym.task.snapshot import ACTIVE, ARRIVED, COLLIDED, ESCAPED, STATUS_NAMES, TaskSnapshot
 
-__all__ = ["ACTIVE", "ARRIVED", "COLLIDED", "ESCAPED", "STATUS_NAMES", "OETTask", "TaskSnapshot", "TaskStep"]
+__all__ = [
+    "ACTIVE",
+    "ARRIVED",
+    "COLLIDED",
+    "ESCAPED",
+    "STATUS_NAMES",
+    "OETTask",
+    "TaskSnapshot",
+    "TaskStep",
+]

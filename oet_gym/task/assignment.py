@@ -33,7 +33,9 @@ def detour_length(offset: np.ndarray, radius: np.ndarray) -> np.ndarray:
     return np.where(offset < radius, np.maximum(extra, 0.0), 0.0)
 
 
-def _segment_offsets(starts: np.ndarray, ends: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _segment_offsets(
+    starts: np.ndarray, ends: np.ndarray, points: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """For segments starts[i]→ends[j] and points k: (position along, perpendicular offset).
 
     Shapes: starts (m, 2), ends (g, 2), points (K, 2) → two (m, g, K) arrays; the position is
@@ -86,8 +88,11 @@ def assignment_cost(
         return cost
     points = np.concatenate([other_cells, obstacle_cells])
     radii = np.concatenate(
-        [np.broadcast_to(np.asarray(other_radii, dtype=np.float64), (m, n_beads)),
-         np.broadcast_to(np.asarray(obstacle_radii, dtype=np.float64), (m, len(obstacle_cells)))], axis=1
+        [
+            np.broadcast_to(np.asarray(other_radii, dtype=np.float64), (m, n_beads)),
+            np.broadcast_to(np.asarray(obstacle_radii, dtype=np.float64), (m, len(obstacle_cells))),
+        ],
+        axis=1,
     )
     s, off = _segment_offsets(bead_cells, goal_cells, points)
     # Only the few (bead, goal, disc) triples whose disc cuts the segment cost anything.

@@ -12,7 +12,8 @@ Order of one step:
 3. failures: physical escapes and contacts reported by the backend; pairs of traps that
    come closer than their safe distance at any moment of the move (the one predicate,
    :func:`oet_gym.safe_distance.conflict_pairs` with the move's end points; crossings of
-   diagonal moves included) fail every active member, the weaker bead (smaller trap force; ties both) by ``"escape"``,
+   diagonal moves included) fail every active member, the weaker bead (smaller trap
+   force; ties both) by ``"escape"``,
    the stronger by ``"collision"``; a trap on an obstacle cell or an impurity's inflated disc
    fails by ``"collision"``; failed beads' traps are switched off;
 4. arrivals: an active bead whose trap is on its assigned goal cell and whose bead is within
@@ -97,7 +98,9 @@ class OETTask:
         )
         self._deltas = ACTION_DELTAS
         # Per type, padded by one cell: True where a trap may go (inside, clear of the wall).
-        self._reachable = np.zeros((config.n_types, config.grid_shape[0] + 2, config.grid_shape[1] + 2), bool)
+        self._reachable = np.zeros(
+            (config.n_types, config.grid_shape[0] + 2, config.grid_shape[1] + 2), bool
+        )
         self._reachable[:, 1:-1, 1:-1] = ~np.stack(
             [wall_margin_mask(float(r), config.cell_um, config.grid_shape) for r in self.type_radii]
         )
@@ -127,14 +130,19 @@ class OETTask:
             starts = sample_layout(
                 self.types, self.safe_distances, cfg.cell_um, allowed, self.occupancy.offsets, rng
             )
-        check_layout(starts, self.types, self.safe_distances, cfg.cell_um, allowed, ids, what="start")
+        check_layout(
+            starts, self.types, self.safe_distances, cfg.cell_um, allowed, ids, what="start"
+        )
         if cfg.goals_um is not None:
             goals = positions_to_cells(np.asarray(cfg.goals_um), cfg.cell_um, cfg.grid_shape)
         else:
             ctx = PatternContext(self.safe_distances, allowed, self.occupancy.offsets)
             goals = np.asarray(get_pattern(cfg.pattern)(cfg, ctx, rng), dtype=np.int64)
         if goals.shape != (self.n, 2):
-            raise ValueError(f"pattern {cfg.pattern!r} returned goals of shape {goals.shape}, expected {(self.n, 2)}")
+            raise ValueError(
+                f"pattern {cfg.pattern!r} returned goals of shape {goals.shape}, "
+                f"expected {(self.n, 2)}"
+            )
         check_layout(goals, self.types, self.safe_distances, cfg.cell_um, allowed, ids, what="goal")
         return starts, goals
 
@@ -148,7 +156,9 @@ class OETTask:
         self.goal_cells = goals.copy()
         self.assigned = np.arange(self.n)
         self.goal_taken[:] = False
-        self._goal_cells_by_type = _frozen_tuple(goals[self.types == t] for t in range(self.config.n_types))
+        self._goal_cells_by_type = _frozen_tuple(
+            goals[self.types == t] for t in range(self.config.n_types)
+        )
         self._free_goals_cache = (b"", ())
         self.world = self.backend.reset(cell_centres(starts, self.config.cell_um), self.types, rng)
         assigned = False
@@ -158,8 +168,15 @@ class OETTask:
         zeros = np.zeros(self.n)
         debris = self._debris()
         discs = self.occupancy.disc_masks(debris) if len(debris) else None
-        return self._result(zeros, np.zeros(self.n, bool), (EVENT_NONE,) * self.n, np.zeros(self.n, bool), assigned,
-                            debris, discs)
+        return self._result(
+            zeros,
+            np.zeros(self.n, bool),
+            (EVENT_NONE,) * self.n,
+            np.zeros(self.n, bool),
+            assigned,
+            debris,
+            discs,
+        )
 
     def step(self, actions: np.ndarray, rng: np.random.Generator) -> TaskStep:
         """Advance one control period.
@@ -192,15 +209,24 @@ class OETTask:
             fail(ev.bead, EVENT_ESCAPE if ev.kind == "escape" else EVENT_COLLISION)
             if ev.kind == "collision" and ev.other is not None and ev.other >= 0:
                 fail(ev.other, EVENT_COLLISION)
-        for i, j in conflict_pairs(start_cells * cfg.cell_um, self.types, self.safe_distances, mask=active,
-                                   end=self.cells * cfg.cell_um, present=present, limit=self._limit):
+        for i, j in conflict_pairs(
+            start_cells * cfg.cell_um,
+            self.types,
+            self.safe_distances,
+            mask=active,
+            end=self.cells * cfg.cell_um,
+            present=present,
+            limit=self._limit,
+        ):
             fi, fj = self.type_force[self.types[i]], self.type_force[self.types[j]]
             fail(i, EVENT_ESCAPE if fi <= fj else EVENT_COLLISION)
             fail(j, EVENT_ESCAPE if fj <= fi else EVENT_COLLISION)
         debris = self._debris()
         discs = self.occupancy.disc_masks(debris) if len(debris) else None
         if discs is not None or len(self._obstacle_cells):
-            canvas = self.occupancy.canvas(self.cells, self.types, np.zeros(self.n, dtype=bool), discs)
+            canvas = self.occupancy.canvas(
+                self.cells, self.types, np.zeros(self.n, dtype=bool), discs
+            )
             on_block = self.occupancy.blocked_at(canvas, self.cells, self.types)
             for i in np.flatnonzero(active & on_block):
                 fail(int(i), EVENT_COLLISION)
@@ -252,9 +278,17 @@ class OETTask:
         free = (self.status == ESCAPED) | (self.status == COLLIDED)
         if not len(self.world.debris_radii) and not free.any():
             return self._no_discs
-        parts = [np.column_stack([self.world.debris_positions.reshape(-1, 2), self.world.debris_radii.reshape(-1)])]
+        parts = [
+            np.column_stack(
+                [self.world.debris_positions.reshape(-1, 2), self.world.debris_radii.reshape(-1)]
+            )
+        ]
         if free.any():
-            parts.append(np.column_stack([self.world.bead_positions[free], self.type_radii[self.types[free]]]))
+            parts.append(
+                np.column_stack(
+                    [self.world.bead_positions[free], self.type_radii[self.types[free]]]
+                )
+            )
         return np.concatenate(parts, axis=0)
 
     def _assign(self) -> None:
@@ -270,16 +304,24 @@ class OETTask:
         bead_types = self.types[beads]
         bead_r = self.type_radii[bead_types][:, None] / cfg.cell_um
         obstacle_r = np.concatenate(
-            [debris[:, 2][None, :] / cfg.cell_um + bead_r,
-             np.broadcast_to(0.5 + bead_r, (len(beads), len(self._obstacle_xy)))], axis=1
+            [
+                debris[:, 2][None, :] / cfg.cell_um + bead_r,
+                np.broadcast_to(0.5 + bead_r, (len(beads), len(self._obstacle_xy))),
+            ],
+            axis=1,
         )
         # One matrix for all (bead, goal) pairs (cheaper than one per type at these sizes),
         # solved per type below. A bead sits at the start of its own segments, where it
         # never counts as blocking.
         cost = assignment_cost(
-            self.cells[beads], self.goal_cells[goals], self.cells[others],
+            self.cells[beads],
+            self.goal_cells[goals],
+            self.cells[others],
             self.safe_distances[bead_types][:, self.types[others]] / cfg.cell_um,
-            obstacles, obstacle_r, cfg.detour_discount, cfg.obstacle_weight,
+            obstacles,
+            obstacle_r,
+            cfg.detour_discount,
+            cfg.obstacle_weight,
         )
         goal_types = self.types[goals]
         for t in range(cfg.n_types):
@@ -293,9 +335,13 @@ class OETTask:
         assert self.world is not None
         taken = self.goal_taken.tobytes()
         if self._free_goals_cache[0] != taken:
-            self._free_goals_cache = (taken, _frozen_tuple(
-                self.goal_cells[(self.types == t) & ~self.goal_taken] for t in range(cfg.n_types)
-            ))
+            self._free_goals_cache = (
+                taken,
+                _frozen_tuple(
+                    self.goal_cells[(self.types == t) & ~self.goal_taken]
+                    for t in range(cfg.n_types)
+                ),
+            )
         return TaskSnapshot(
             step=self.step_index,
             grid_shape=cfg.grid_shape,
@@ -318,8 +364,14 @@ class OETTask:
         )
 
     def _result(
-        self, rewards: np.ndarray, terminated: np.ndarray, events: tuple[str, ...], invalid: np.ndarray,
-        assigned: bool, debris: np.ndarray, discs: np.ndarray | None,
+        self,
+        rewards: np.ndarray,
+        terminated: np.ndarray,
+        events: tuple[str, ...],
+        invalid: np.ndarray,
+        assigned: bool,
+        debris: np.ndarray,
+        discs: np.ndarray | None,
     ) -> TaskStep:
         present = (self.status == ACTIVE) | (self.status == ARRIVED)
         canvas = self.occupancy.canvas(self.cells, self.types, present, discs)
@@ -349,4 +401,12 @@ def _frozen_tuple(arrays: object) -> tuple[np.ndarray, ...]:
     return tuple(out)
 
 
-__all__ = ["EVENT_ARRIVED", "EVENT_COLLISION", "EVENT_ESCAPE", "EVENT_NONE", "N_ACTIONS", "OETTask", "TaskStep"]
+__all__ = [
+    "EVENT_ARRIVED",
+    "EVENT_COLLISION",
+    "EVENT_ESCAPE",
+    "EVENT_NONE",
+    "N_ACTIONS",
+    "OETTask",
+    "TaskStep",
+]

@@ -1,5 +1,8 @@
-"""Grid discretisation: cells ↔ µm (DESIGN §3: cell (row, col) has its centre at
-((col + 0.5)·cell_um, (row + 0.5)·cell_um); positions are (x, y))."""
+"""Grid discretisation: cells ↔ µm.
+
+DESIGN §3: cell (row, col) has its centre at ((col + 0.5)·cell_um, (row + 0.5)·cell_um);
+positions are (x, y).
+"""
 
 from __future__ import annotations
 
@@ -11,7 +14,9 @@ def cell_centres(cells: np.ndarray, cell_um: float) -> np.ndarray:
     return (np.asarray(cells)[..., ::-1] + 0.5) * cell_um
 
 
-def positions_to_cells(positions: np.ndarray, cell_um: float, grid_shape: tuple[int, int]) -> np.ndarray:
+def positions_to_cells(
+    positions: np.ndarray, cell_um: float, grid_shape: tuple[int, int]
+) -> np.ndarray:
     """``(N, 2)`` (x, y) µm → ``(N, 2)`` (row, col) cells, clipped to the grid."""
     positions = np.asarray(positions, dtype=np.float64)
     rows = np.clip(np.floor(positions[..., 1] / cell_um), 0, grid_shape[0] - 1)
@@ -44,7 +49,10 @@ def inflated_disc_masks(
     cell_um: float,
     grid_shape: tuple[int, int],
 ) -> np.ndarray:
-    """``(T, H, W)`` bool: cells whose centre is strictly inside a disc grown by ``inflation_um[t]``."""
+    """``(T, H, W)`` bool: cells whose centre is inside a disc grown by ``inflation_um[t]``.
+
+    Vectorised over discs and types (a small window around each disc).
+    """
     rows, cols = grid_shape
     inflation_um = np.asarray(inflation_um, dtype=np.float64).reshape(-1)
     n_t = len(inflation_um)
@@ -69,7 +77,9 @@ def inflated_disc_masks(
     return mask.reshape(n_t, rows, cols)
 
 
-def wall_margin_mask(bead_radius_um: float, cell_um: float, grid_shape: tuple[int, int]) -> np.ndarray:
+def wall_margin_mask(
+    bead_radius_um: float, cell_um: float, grid_shape: tuple[int, int]
+) -> np.ndarray:
     """``(H, W)`` bool: cells whose centre is closer to the workspace edge than the bead radius.
 
     A trap there would push its bead into the chamber wall.

@@ -60,7 +60,10 @@ class OccupancyModel:
         h, w = self.grid_shape
         n_types = len(self.bead_radii)
         self.offsets = [
-            [footprint_offsets(float(self.safe_distances[t, u]), self.cell_um, max(h, w)) for u in range(n_types)]
+            [
+                footprint_offsets(float(self.safe_distances[t, u]), self.cell_um, max(h, w))
+                for u in range(n_types)
+            ]
             for t in range(n_types)
         ]
         reach = max(int(np.abs(o).max(initial=0)) for row in self.offsets for o in row)
@@ -71,8 +74,12 @@ class OccupancyModel:
         size = hc * wc
         #: Per type u: flat canvas offsets of a type-u trap's footprint on every type's layer.
         self._stamp = [
-            np.concatenate([t * size + self.offsets[t][u][:, 0] * wc + self.offsets[t][u][:, 1]
-                            for t in range(n_types)])
+            np.concatenate(
+                [
+                    t * size + self.offsets[t][u][:, 0] * wc + self.offsets[t][u][:, 1]
+                    for t in range(n_types)
+                ]
+            )
             for u in range(n_types)
         ]
         static = np.zeros(self.grid_shape, dtype=bool)
@@ -80,10 +87,15 @@ class OccupancyModel:
             static[self.obstacle_cells[:, 0], self.obstacle_cells[:, 1]] = True
         #: Per type: static obstacles plus cells too close to the wall for the bead.
         self.static = np.stack(
-            [static | wall_margin_mask(float(r), self.cell_um, self.grid_shape) for r in self.bead_radii]
+            [
+                static | wall_margin_mask(float(r), self.cell_um, self.grid_shape)
+                for r in self.bead_radii
+            ]
         )
         self._static_canvas = np.full(self.canvas_shape, BLOCKED, dtype=np.int32)
-        self._static_canvas[:, self.pad_r : self.pad_r + h, self.pad_c : self.pad_c + w] = self.static * BLOCKED
+        self._static_canvas[:, self.pad_r : self.pad_r + h, self.pad_c : self.pad_c + w] = (
+            self.static * BLOCKED
+        )
         #: Per type: the own footprint drawn around the patch centre, to remove from a view.
         self.own_stamp = np.zeros((n_types, h, w), dtype=np.int64)
         for t in range(n_types):
@@ -96,10 +108,17 @@ class OccupancyModel:
 
     def disc_masks(self, discs_um: np.ndarray) -> np.ndarray:
         """``(T, H, W)`` bool: free discs ``(x, y, radius)`` inflated by each type's radius."""
-        return inflated_disc_masks(discs_um[:, :2], discs_um[:, 2], self.bead_radii, self.cell_um, self.grid_shape)
+        return inflated_disc_masks(
+            discs_um[:, :2], discs_um[:, 2], self.bead_radii, self.cell_um, self.grid_shape
+        )
 
-    def canvas(self, cells: np.ndarray, types: np.ndarray, present: np.ndarray,
-               discs: np.ndarray | None = None) -> np.ndarray:
+    def canvas(
+        self,
+        cells: np.ndarray,
+        types: np.ndarray,
+        present: np.ndarray,
+        discs: np.ndarray | None = None,
+    ) -> np.ndarray:
         """The ``(T, Hc, Wc)`` occupancy canvas (see the class docstring).
 
         Args:

@@ -86,7 +86,9 @@ def check_layout(
     _, h, w = allowed.shape
     for i, (r, c) in enumerate(cells):
         if not (0 <= r < h and 0 <= c < w):
-            raise ValueError(f"{what} of {agent_ids[i]} at cell ({r}, {c}) is outside the {h}x{w} grid")
+            raise ValueError(
+                f"{what} of {agent_ids[i]} at cell ({r}, {c}) is outside the {h}x{w} grid"
+            )
         if not allowed[types[i], r, c]:
             raise ValueError(
                 f"{what} of {agent_ids[i]} at cell ({r}, {c}) is blocked for its type "

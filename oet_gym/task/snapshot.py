@@ -86,7 +86,9 @@ class TaskSnapshot:
         for name in self.__dataclass_fields__:
             a, b = getattr(self, name), getattr(other, name)
             if isinstance(a, tuple) and a and isinstance(a[0], np.ndarray):
-                if len(a) != len(b) or not all(np.array_equal(x, y) for x, y in zip(a, b, strict=True)):
+                if len(a) != len(b) or not all(
+                    np.array_equal(x, y) for x, y in zip(a, b, strict=True)
+                ):
                     return False
             elif isinstance(a, np.ndarray):
                 if not np.array_equal(a, b):
@@ -116,7 +118,9 @@ class TaskSnapshot:
         try:
             return self.agent_ids.index(agent)
         except ValueError:
-            raise KeyError(f"unknown agent id {agent!r}; agents are {list(self.agent_ids)}") from None
+            raise KeyError(
+                f"unknown agent id {agent!r}; agents are {list(self.agent_ids)}"
+            ) from None
 
     def safe_distance(self, i: int, j: int) -> float:
         """r_s between beads ``i`` and ``j`` in µm."""
@@ -124,6 +128,14 @@ class TaskSnapshot:
 
 
 _ARRAY_FIELDS = (
-    "agent_types", "cells", "trap_positions_um", "bead_positions_um", "goals", "status",
-    "obstacle_cells", "debris", "safe_distances", "bead_radii",
+    "agent_types",
+    "cells",
+    "trap_positions_um",
+    "bead_positions_um",
+    "goals",
+    "status",
+    "obstacle_cells",
+    "debris",
+    "safe_distances",
+    "bead_radii",
 )
