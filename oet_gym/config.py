@@ -340,7 +340,7 @@ class OETConfig:
         obstacle_weight: λ of eq. (2): weight of detours around impurities and obstacles.
         rewards: Reward weights.
         max_steps: Step limit (truncation).
-        backend: ``"physics"`` (pymunk, overdamped beads in ring traps) or ``"kinematic"``.
+        backend: ``"physics"`` (overdamped beads in ring traps) or ``"kinematic"``.
         pattern: Goal pattern: ``"random"`` or a name from :mod:`oet_gym.patterns`.
         starts_um: Explicit start positions ``((x, y), ...)`` in µm, one per bead in agent
             order (type by type), or None for random starts.

@@ -1,4 +1,4 @@
-"""Worlds behind one protocol: simulator (pymunk), kinematic model, rig."""
+"""Worlds behind one protocol: physics simulator, kinematic model, rig."""
 
 from __future__ import annotations
 

@@ -170,13 +170,14 @@ class OETParallelEnv(ParallelEnv):
         self._last = result
         obs = self._observations(result, acting)
         infos = self._infos(result, acting)
-        rewards = {a: float(result.rewards[self._index[a]]) for a in acting}
-        terminations = {a: bool(result.terminated[self._index[a]]) for a in acting}
-        truncations = {a: bool(result.truncated and not terminations[a]) for a in acting}
-        status = result.snapshot.status
-        self.agents = [
-            a for a in acting if status[self._index[a]] == ACTIVE and not result.truncated
-        ]
+        index = self._index
+        reward_list = result.rewards.tolist()
+        terminated = result.terminated.tolist()
+        rewards = {a: reward_list[index[a]] for a in acting}
+        terminations = {a: terminated[index[a]] for a in acting}
+        truncations = {a: result.truncated and not terminations[a] for a in acting}
+        still = (result.snapshot.status == ACTIVE).tolist()
+        self.agents = [a for a in acting if still[index[a]] and not result.truncated]
         return obs, rewards, terminations, truncations, infos
 
     def render(self) -> np.ndarray | str | None:
@@ -205,25 +206,35 @@ class OETParallelEnv(ParallelEnv):
         self, result: TaskStep, agents: list[AgentID]
     ) -> dict[AgentID, dict[str, Any]]:
         snap = result.snapshot
+        # one conversion for all agents, then a row view per agent
+        position = list(snap.cells.astype(np.float32))
+        goal = list(snap.goals.astype(np.float32))
+        maps = list(result.maps)
+        masks = list(result.action_mask)
+        types = snap.agent_types.tolist()
         out = {}
         for a in agents:
             i = self._index[a]
             out[a] = {
-                "maps": result.maps[i],
-                "position": snap.cells[i].astype(np.float32),
-                "goal": snap.goals[i].astype(np.float32),
-                "bead_type": int(snap.agent_types[i]),
-                "action_mask": result.action_mask[i],
+                "maps": maps[i],
+                "position": position[i],
+                "goal": goal[i],
+                "bead_type": types[i],
+                "action_mask": masks[i],
             }
         return out
 
     def _infos(self, result: TaskStep, agents: list[AgentID]) -> dict[AgentID, dict[str, Any]]:
         snap = result.snapshot
+        masks = list(result.action_mask.copy())  # not the observation's arrays
+        invalid = result.invalid_action.tolist()
+        events = result.events
+        index = self._index
         return {
             a: {
-                "event": result.events[self._index[a]],
-                "action_mask": result.action_mask[self._index[a]].copy(),
-                "invalid_action": bool(result.invalid_action[self._index[a]]),
+                "event": events[index[a]],
+                "action_mask": masks[index[a]],
+                "invalid_action": invalid[index[a]],
                 "snapshot": snap,
             }
             for a in agents

@@ -21,6 +21,7 @@ Hungarian / Kuhn–Munkres method), which is permutation-equivariant up to ties.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
@@ -33,24 +34,61 @@ def detour_length(offset: np.ndarray, radius: np.ndarray) -> np.ndarray:
     return np.where(offset < radius, np.maximum(extra, 0.0), 0.0)
 
 
-def _segment_offsets(
-    starts: np.ndarray, ends: np.ndarray, points: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """For segments starts[i]→ends[j] and points k: (position along, perpendicular offset).
+@numba.njit(cache=True)
+def _detour(offset: float, radius: float) -> float:
+    if offset >= radius or radius <= 0.0:
+        return 0.0
+    return max(
+        0.0,
+        2.0 * (radius * np.arccos(offset / radius) - np.sqrt(radius * radius - offset * offset)),
+    )
 
-    Shapes: starts (m, 2), ends (g, 2), points (K, 2) → two (m, g, K) arrays; the position is
-    the projection parameter s (0 at the start, 1 at the end). Degenerate segments (start =
-    end) get s = 0, so nothing blocks them.
-    """
-    d0 = ends[None, :, 0] - starts[:, None, 0]  # (m, g)
-    d1 = ends[None, :, 1] - starts[:, None, 1]
-    r0 = (points[None, :, 0] - starts[:, None, 0])[:, None, :]  # (m, 1, K)
-    r1 = (points[None, :, 1] - starts[:, None, 1])[:, None, :]
-    length2 = d0 * d0 + d1 * d1
-    inv_len2 = np.divide(1.0, length2, out=np.zeros_like(length2), where=length2 > 0)[:, :, None]
-    s = (r0 * d0[:, :, None] + r1 * d1[:, :, None]) * inv_len2
-    offset = np.abs(r0 * d1[:, :, None] - r1 * d0[:, :, None]) * np.sqrt(inv_len2)
-    return s, offset
+
+@numba.njit(cache=True)
+def _cost_kernel(
+    beads: np.ndarray,
+    goals: np.ndarray,
+    points: np.ndarray,
+    radii: np.ndarray,
+    n_beads: int,
+    discount: float,
+    obstacle_weight: float,
+) -> np.ndarray:
+    m, g, k = beads.shape[0], goals.shape[0], points.shape[0]
+    cost = np.empty((m, g))
+    along = np.empty(k)
+    extra = np.empty(k)
+    for i in range(m):
+        for j in range(g):
+            d0 = goals[j, 0] - beads[i, 0]
+            d1 = goals[j, 1] - beads[i, 1]
+            cost[i, j] = abs(d0) + abs(d1)
+            length2 = d0 * d0 + d1 * d1
+            if length2 == 0.0:
+                continue
+            inv = 1.0 / length2
+            n_block = 0
+            for q in range(k):
+                r0 = points[q, 0] - beads[i, 0]
+                r1 = points[q, 1] - beads[i, 1]
+                s = (r0 * d0 + r1 * d1) * inv
+                off = abs(r0 * d1 - r1 * d0) * np.sqrt(inv)
+                if s <= 0.0 or s >= 1.0 or off >= radii[i, q]:
+                    continue
+                if q < n_beads:
+                    along[n_block] = s
+                    extra[n_block] = _detour(off, radii[i, q])
+                    n_block += 1
+                else:
+                    cost[i, j] += obstacle_weight * _detour(off, radii[i, q])
+            if n_block:
+                # the w-th bead along the segment (w = 1, 2, ...) weighs γ^w
+                order = np.argsort(along[:n_block], kind="mergesort")
+                weight = discount
+                for w in range(n_block):
+                    cost[i, j] += weight * extra[order[w]]
+                    weight *= discount
+    return cost
 
 
 def assignment_cost(
@@ -65,6 +103,9 @@ def assignment_cost(
 ) -> np.ndarray:
     """The ``(m, g)`` cost matrix of eq. (2) (our reading, see the module docstring).
 
+    A disc counts for a segment when its centre projects strictly inside the segment
+    (0 < s < 1) and lies closer to the line than its radius.
+
     Args:
         bead_cells: ``(m, 2)`` positions of the beads to assign, in cells (row, col; may be
             fractional).
@@ -77,42 +118,28 @@ def assignment_cost(
         discount: γ, the weight of the w-th bead on the line is γ^w.
         obstacle_weight: λ.
     """
-    bead_cells = np.asarray(bead_cells, dtype=np.float64).reshape(-1, 2)
-    goal_cells = np.asarray(goal_cells, dtype=np.float64).reshape(-1, 2)
-    m, g = len(bead_cells), len(goal_cells)
-    cost = np.abs(bead_cells[:, None, :] - goal_cells[None, :, :]).sum(-1)
-    other_cells = np.asarray(other_cells, dtype=np.float64).reshape(-1, 2)
-    obstacle_cells = np.asarray(obstacle_cells, dtype=np.float64).reshape(-1, 2)
-    n_beads = len(other_cells)
-    if not m or not g or not (n_beads + len(obstacle_cells)):
-        return cost
-    points = np.concatenate([other_cells, obstacle_cells])
+    beads = np.asarray(bead_cells, dtype=np.float64).reshape(-1, 2)
+    goals = np.asarray(goal_cells, dtype=np.float64).reshape(-1, 2)
+    others = np.asarray(other_cells, dtype=np.float64).reshape(-1, 2)
+    obstacles = np.asarray(obstacle_cells, dtype=np.float64).reshape(-1, 2)
+    m = len(beads)
     radii = np.concatenate(
         [
-            np.broadcast_to(np.asarray(other_radii, dtype=np.float64), (m, n_beads)),
-            np.broadcast_to(np.asarray(obstacle_radii, dtype=np.float64), (m, len(obstacle_cells))),
+            np.broadcast_to(np.asarray(other_radii, dtype=np.float64), (m, len(others))),
+            np.broadcast_to(np.asarray(obstacle_radii, dtype=np.float64), (m, len(obstacles))),
         ],
         axis=1,
     )
-    s, off = _segment_offsets(bead_cells, goal_cells, points)
-    # Only the few (bead, goal, disc) triples whose disc cuts the segment cost anything.
-    bi, gi, ki = np.nonzero((s > 0.0) & (s < 1.0) & (off < radii[:, None, :]))
-    if not len(bi):
-        return cost
-    extra = detour_length(off[bi, gi, ki], radii[bi, ki])
-    weight = np.full(len(bi), float(obstacle_weight))
-    is_bead = ki < n_beads
-    if is_bead.any():
-        # rank w = 1, 2, ... of each blocking bead along its segment -> weight γ^w
-        sel = np.flatnonzero(is_bead)
-        order = sel[np.lexsort((s[bi[sel], gi[sel], ki[sel]], gi[sel], bi[sel]))]
-        seg = bi[order] * g + gi[order]
-        first = np.r_[True, seg[1:] != seg[:-1]]
-        start = np.flatnonzero(first)
-        rank = np.arange(len(order)) - np.repeat(start, np.diff(np.r_[start, len(order)])) + 1
-        weight[order] = float(discount) ** rank
-    np.add.at(cost, (bi, gi), weight * extra)
-    return cost
+    points = np.concatenate([others, obstacles])
+    return _cost_kernel(
+        beads,
+        goals,
+        points,
+        np.ascontiguousarray(radii),
+        len(others),
+        float(discount),
+        float(obstacle_weight),
+    )
 
 
 def assign_goals(cost: np.ndarray) -> np.ndarray:

@@ -33,7 +33,8 @@ from oet_gym.actions import ACTION_DELTAS, N_ACTIONS
 from oet_gym.backends.base import Backend, BackendState
 from oet_gym.config import OETConfig
 from oet_gym.patterns import PatternContext, get_pattern
-from oet_gym.safe_distance import conflict_pairs, resolve_safe_distances
+from oet_gym.safe_distance import resolve_safe_distances
+from oet_gym.task import _kernels
 from oet_gym.task.assignment import assign_goals, assignment_cost
 from oet_gym.task.grid import cell_centres, positions_to_cells, wall_margin_mask
 from oet_gym.task.occupancy import OccupancyModel
@@ -209,15 +210,11 @@ class OETTask:
             fail(ev.bead, EVENT_ESCAPE if ev.kind == "escape" else EVENT_COLLISION)
             if ev.kind == "collision" and ev.other is not None and ev.other >= 0:
                 fail(ev.other, EVENT_COLLISION)
-        for i, j in conflict_pairs(
-            start_cells * cfg.cell_um,
-            self.types,
-            self.safe_distances,
-            mask=active,
-            end=self.cells * cfg.cell_um,
-            present=present,
-            limit=self._limit,
-        ):
+        # the compiled twin of conflict_pairs(start, types, table, active, end=..., present=...)
+        pairs = _kernels.swept_conflicts(
+            start_cells * cfg.cell_um, self.cells * cfg.cell_um, self._limit, active, present
+        )
+        for i, j in pairs.tolist():
             fi, fj = self.type_force[self.types[i]], self.type_force[self.types[j]]
             fail(i, EVENT_ESCAPE if fi <= fj else EVENT_COLLISION)
             fail(j, EVENT_ESCAPE if fj <= fi else EVENT_COLLISION)

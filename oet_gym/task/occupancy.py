@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from oet_gym.actions import ACTION_DELTAS
+from oet_gym.task import _kernels
 from oet_gym.safe_distance import footprint_offsets
 from oet_gym.task.grid import inflated_disc_masks, wall_margin_mask
 
@@ -71,17 +72,15 @@ class OccupancyModel:
         self.pad_c = max(w // 2, reach + 1)
         hc, wc = h + 2 * self.pad_r, w + 2 * self.pad_c
         self.canvas_shape = (n_types, hc, wc)
-        size = hc * wc
-        #: Per type u: flat canvas offsets of a type-u trap's footprint on every type's layer.
-        self._stamp = [
-            np.concatenate(
-                [
-                    t * size + self.offsets[t][u][:, 0] * wc + self.offsets[t][u][:, 1]
-                    for t in range(n_types)
-                ]
-            )
-            for u in range(n_types)
-        ]
+        #: offsets[t][u] as one padded (T, T, K, 2) array with the valid lengths (T, T).
+        k_max = max(len(o) for row in self.offsets for o in row)
+        self._offsets = np.zeros((n_types, n_types, max(k_max, 1), 2), dtype=np.int64)
+        self._n_offsets = np.zeros((n_types, n_types), dtype=np.int64)
+        for t in range(n_types):
+            for u in range(n_types):
+                off = self.offsets[t][u]
+                self._offsets[t, u, : len(off)] = off
+                self._n_offsets[t, u] = len(off)
         static = np.zeros(self.grid_shape, dtype=bool)
         if len(self.obstacle_cells):
             static[self.obstacle_cells[:, 0], self.obstacle_cells[:, 1]] = True
@@ -127,17 +126,10 @@ class OccupancyModel:
             present: ``(N,)`` bool, traps that occupy space (active and arrived beads).
             discs: Optional ``(T, H, W)`` bool from :meth:`disc_masks`.
         """
-        n_types, hc, wc = self.canvas_shape
-        base = (cells[:, 0] + self.pad_r) * wc + cells[:, 1] + self.pad_c
-        parts = []
-        for u in range(n_types):
-            sel = base[present & (types == u)]
-            if len(sel):
-                parts.append((sel[:, None] + self._stamp[u][None, :]).ravel())
         out = self._static_canvas.copy()
-        if parts:
-            counts = np.bincount(np.concatenate(parts), minlength=n_types * hc * wc)
-            out += counts.reshape(self.canvas_shape).astype(np.int32, copy=False)
+        _kernels.add_footprints(
+            out, cells, types, present, self._offsets, self._n_offsets, self.pad_r, self.pad_c
+        )
         if discs is not None:
             h, w = self.grid_shape
             out[:, self.pad_r : self.pad_r + h, self.pad_c : self.pad_c + w] += discs * BLOCKED
@@ -171,32 +163,23 @@ class OccupancyModel:
         h, w = self.grid_shape
         n = len(cells)
         maps = np.zeros((n, N_CHANNELS, h, w), dtype=np.float32)
-        if n == 0:
-            return maps, np.zeros((0, len(self._deltas)), dtype=np.int8)
+        masks = np.zeros((n, len(self._deltas)), dtype=np.int8)
         # Occupied = some footprint or block covers the cell; inside the bead's own footprint
         # its own trap contributes exactly 1, so there it takes a count above 1.
-        top = cells[:, 0] + (self.pad_r - h // 2)
-        left = cells[:, 1] + (self.pad_c - w // 2)
-        any_ = _windows(canvas > 0, h, w)[types, top, left]
-        more = _windows(canvas > 1, h, w)[types, top, left]
-        own = self._own_mask[types] & counted[:, None, None]
-        occ = np.where(own, more, any_)
-        maps[:, CH_OCCUPANCY] = occ
-        maps[:, CH_POSITION, h // 2, w // 2] = 1.0
-        g_rc = project_to_patch(goals - cells, (h, w))
-        maps[np.arange(n), CH_GOAL, g_rc[:, 0], g_rc[:, 1]] = 1.0
-        masks = (~occ[:, h // 2 + self._deltas[:, 0], w // 2 + self._deltas[:, 1]]).astype(np.int8)
-        masks[:, 0] = 1
+        _kernels.observe(
+            canvas,
+            cells,
+            types,
+            goals,
+            counted,
+            self._own_mask,
+            self.pad_r,
+            self.pad_c,
+            self._deltas,
+            maps,
+            masks,
+        )
         return maps, masks
-
-
-def _windows(a: np.ndarray, h: int, w: int) -> np.ndarray:
-    """Read-only view ``v[t, r, c] = a[t, r : r + h, c : c + w]`` of a ``(T, Hc, Wc)`` array."""
-    s0, s1, s2 = a.strides
-    shape = (a.shape[0], a.shape[1] - h + 1, a.shape[2] - w + 1, h, w)
-    view = np.ndarray(shape, dtype=a.dtype, buffer=a, strides=(s0, s1, s2, s1, s2))
-    view.flags.writeable = False
-    return view
 
 
 def project_to_patch(rel: np.ndarray, patch_shape: tuple[int, int]) -> np.ndarray:
