@@ -99,10 +99,10 @@ def observe(
 def swept_conflicts(
     start: np.ndarray, end: np.ndarray, limit: np.ndarray, mask: np.ndarray, present: np.ndarray
 ) -> np.ndarray:
-    """Pairs ``(i, j)``, i < j, of present traps, one of them masked, that come closer than
-    ``limit[i, j]`` while moving linearly from ``start`` to ``end`` (``(N, 2)`` µm).
+    """Conflicting pairs of traps moving linearly from ``start`` to ``end`` (``(N, 2)`` µm).
 
-    The same predicate as :func:`oet_gym.safe_distance.conflict_pairs` with ``end``.
+    Pairs ``(i, j)``, i < j, of present traps, at least one masked, that come closer than
+    ``limit[i, j]`` at some moment of the move. The same predicate as :func:`oet_gym.safe_distance.conflict_pairs` with ``end``.
     Returns an ``(M, 2)`` int64 array.
     """
     n = start.shape[0]

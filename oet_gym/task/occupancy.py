@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from oet_gym.actions import ACTION_DELTAS
-from oet_gym.task import _kernels
 from oet_gym.safe_distance import footprint_offsets
+from oet_gym.task import _kernels
 from oet_gym.task.grid import inflated_disc_masks, wall_margin_mask
 
 #: Observation channels.
