@@ -102,8 +102,9 @@ def swept_conflicts(
     """Conflicting pairs of traps moving linearly from ``start`` to ``end`` (``(N, 2)`` µm).
 
     Pairs ``(i, j)``, i < j, of present traps, at least one masked, that come closer than
-    ``limit[i, j]`` at some moment of the move. The same predicate as :func:`oet_gym.safe_distance.conflict_pairs` with ``end``.
-    Returns an ``(M, 2)`` int64 array.
+    ``limit[i, j]`` at some moment of the move: the predicate of
+    :func:`oet_gym.safe_distance.conflict_pairs` with ``end``. Returns an ``(M, 2)`` int64
+    array.
     """
     n = start.shape[0]
     out = np.empty((n * (n - 1) // 2, 2), dtype=np.int64)
