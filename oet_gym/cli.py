@@ -46,12 +46,6 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _calibrate(args: argparse.Namespace) -> int:
-    from oet_gym.calibration import main as calibrate_main
-
-    return int(calibrate_main(args.rest) or 0)
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``oet``."""
     parser = argparse.ArgumentParser(
@@ -83,12 +77,16 @@ def build_parser() -> argparse.ArgumentParser:
         add_help=False,
     )
     cal.add_argument("rest", nargs=argparse.REMAINDER)
-    cal.set_defaults(func=_calibrate)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``oet``."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["calibrate"]:
+        from oet_gym.calibration import main as calibrate_main
+
+        return int(calibrate_main(argv[1:], prog="oet calibrate") or 0)
     args = build_parser().parse_args(argv)
     return int(args.func(args))
 

@@ -42,7 +42,7 @@ def test_demo_writes_animation_and_metrics(tmp_path):
 
 
 def test_cli_help_for_every_subcommand():
-    for args in (["--help"], ["demo", "--help"]):
+    for args in (["--help"], ["demo", "--help"], ["calibrate", "--help"]):
         proc = subprocess.run(
             [sys.executable, "-m", "oet_gym.cli", *args],
             capture_output=True,
