@@ -544,11 +544,9 @@ def run(
     return result
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def main(argv: Sequence[str] | None = None, prog: str = "python -m oet_gym.calibration") -> int:
     """Command line: ``python -m oet_gym.calibration --out DIR [--seeds N] ...``."""
-    parser = argparse.ArgumentParser(
-        prog="python -m oet_gym.calibration", description=__doc__.splitlines()[0]
-    )
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
     parser.add_argument(
         "--out", default="oet-out/calibration", help="output folder (safe_distances.json, .png)"
     )
