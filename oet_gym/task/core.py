@@ -307,9 +307,8 @@ class OETTask:
             ],
             axis=1,
         )
-        # One matrix for all (bead, goal) pairs (cheaper than one per type at these sizes),
-        # solved per type below. A bead sits at the start of its own segments, where it
-        # never counts as blocking.
+        # One matrix for all (bead, goal) pairs (cheaper than one per type at these sizes).
+        # A bead sits at the start of its own segments, where it never counts as blocking.
         cost = assignment_cost(
             self.cells[beads],
             self.goal_cells[goals],
@@ -320,12 +319,12 @@ class OETTask:
             cfg.detour_discount,
             cfg.obstacle_weight,
         )
-        goal_types = self.types[goals]
-        for t in range(cfg.n_types):
-            rows = np.flatnonzero(bead_types == t)
-            if len(rows):
-                cols = np.flatnonzero(goal_types == t)
-                self.assigned[beads[rows]] = goals[cols[assign_goals(cost[np.ix_(rows, cols)])]]
+        # Within each type: pairs across types cost more than any within-type assignment in
+        # total, so one Kuhn–Munkres solve equals the separate per-type solves (every type
+        # has at least as many free goals as active beads).
+        cross = bead_types[:, None] != self.types[goals][None, :]
+        cost[cross] = 1.0 + len(beads) * (cost.max(initial=0.0) + 1.0)
+        self.assigned[beads] = goals[assign_goals(cost)]
 
     def _snapshot(self, assigned: bool, goals: np.ndarray, debris: np.ndarray) -> TaskSnapshot:
         cfg = self.config
