@@ -92,3 +92,13 @@ def test_run_episode_counts_outcomes():
     assert m.escapes == int((snap.status == ESCAPED).sum())
     assert m.collisions == int((snap.status == COLLIDED).sum())
     assert m.steps <= SMALL["max_steps"]
+
+
+def test_moves_that_keep_the_calibrated_distance_are_safe_in_the_physics():
+    # The shipped table is the physics' own calibration: a policy that never brings traps
+    # closer than r_s (during the whole move) must lose no bead on the physics backend.
+    env = oet_gym.parallel_env(backend="physics", bead_counts=(4, 4, 4), max_steps=60)
+    for seed in range(2):
+        m = run_episode(env, make_policy("greedy"), seed=seed)
+        assert m.escapes == 0 and m.collisions == 0, m.summary()
+        assert m.arrived > 0
