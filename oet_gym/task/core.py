@@ -86,9 +86,11 @@ class OETTask:
         self.backend = backend
         self.safe_distances = resolve_safe_distances(config)
         self.types = np.asarray(config.agent_types, dtype=np.int64)
+        self.types.setflags(write=False)
         self.agent_ids = config.agent_ids
         self.n = len(self.types)
         self.type_radii = np.array([b.radius_um for b in config.bead_types])
+        self.type_radii.setflags(write=False)
         self.type_force = np.array([config.physics.trap_force(b) for b in config.bead_types])
         self.occupancy = OccupancyModel(
             grid_shape=config.grid_shape,
@@ -154,6 +156,7 @@ class OETTask:
         self.step_index = 0
         self.status[:] = ACTIVE
         self.cells = starts.copy()
+        self.cells.setflags(write=False)
         self.goal_cells = goals.copy()
         self.assigned = np.arange(self.n)
         self.goal_taken[:] = False
@@ -192,6 +195,7 @@ class OETTask:
         target = self.cells + self._deltas[actions]
         invalid = active & ~self._reachable[self.types, target[:, 0] + 1, target[:, 1] + 1]
         target[invalid] = self.cells[invalid]
+        target.setflags(write=False)  # a new array every step, shared with the snapshot
         dist_before = self._goal_distance()
         start_cells = self.cells
         self.cells = target
