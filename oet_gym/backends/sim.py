@@ -14,7 +14,7 @@ import numpy as np
 from oet_gym.backends.base import BackendState, PhysicalEvent
 from oet_gym.backends.debris import spawn_impurities
 from oet_gym.config import OETConfig
-from oet_gym.sim.world import RunResult, World
+from oet_gym.sim.world import ENGINES, RunResult, World
 
 __all__ = ["SimBackend"]
 
@@ -27,17 +27,22 @@ class SimBackend:
 
     Args:
         config: The task configuration (physics, disturbances, workspace, control period).
+        engine: Integrator of the world, ``"numba"`` or ``"numpy"`` (the reference); default
+            :data:`oet_gym.sim.world.DEFAULT_ENGINE`.
 
     Raises:
-        ValueError: if ``config`` is not an :class:`OETConfig`.
+        ValueError: if ``config`` is not an :class:`OETConfig` or ``engine`` is unknown.
     """
 
     deterministic = True
 
-    def __init__(self, config: OETConfig) -> None:
+    def __init__(self, config: OETConfig, *, engine: str | None = None) -> None:
         if not isinstance(config, OETConfig):
             raise ValueError(f"config must be an OETConfig, got {type(config).__name__}")
+        if engine is not None and engine not in ENGINES:
+            raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
         self.config = config
+        self.engine = engine
         self.substeps = config.substeps
         self.substep_s = config.control_period_s / self.substeps
         self._world: World | None = None
@@ -104,6 +109,7 @@ class SimBackend:
             debris_velocities=vel,
             brownian=cfg.disturbances.brownian,
             substep_s=self.substep_s,
+            engine=self.engine,
         )
         return self._state(())
 
@@ -124,8 +130,9 @@ class SimBackend:
         end = np.where(world.ring_on[:, None], targets, start)
         frac = (np.arange(1, self.substeps + 1) / self.substeps)[:, None, None]
         path = start[None] + frac * (end - start)[None]
-        state, _ = self.run_path(path, rng)
-        return state
+        # Switched-off traps already stay where they are: no need for run_path's masking.
+        result = world.run(path, rng)
+        return self._state(self._events(result))
 
     def run_path(
         self,

@@ -11,6 +11,11 @@ advances them substep by substep along a given ring trajectory:
 4. hard contacts: overlaps are removed by a mobility-weighted projection (the overdamped
    limit of a stiff contact force), walls confine every centre to the workspace.
 
+:meth:`World.run` integrates with the numba kernel of :mod:`oet_gym.sim._kernels` (the same
+steps in plain loops, one call per run) unless the world was made with ``engine="numpy"``:
+then with the vectorised numpy code of this module, the readable reference that the kernel
+is tested against (same noise, same events, positions to rounding).
+
 Hard contacts are resolved here rather than by pymunk: Chipmunk integrates positions
 *before* it solves contacts, so driving bodies by their overdamped velocity (set velocity,
 step, read position) leaves pushed beads overlapping by a whole substep's displacement
@@ -24,13 +29,24 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from oet_gym.config import BeadType, PhysicsConfig
 from oet_gym.sim import forces
 
-__all__ = ["EscapeRecord", "RunResult", "Trajectory", "World"]
+if TYPE_CHECKING:
+    from oet_gym.sim._kernels import KernelLog, KernelModel
+
+__all__ = ["DEFAULT_ENGINE", "ENGINES", "EscapeRecord", "RunResult", "Trajectory", "World"]
+
+#: Integrators of :meth:`World.run`: the numba kernel (:mod:`oet_gym.sim._kernels`) and the
+#: vectorised numpy reference (this module and :mod:`oet_gym.sim.forces`). Both follow the
+#: same trajectory for a seed (to rounding, ≈ 1e-13 µm).
+ENGINES = ("numba", "numpy")
+#: The engine of a :class:`World` created without ``engine``.
+DEFAULT_ENGINE = "numba"
 
 # Reductions without the ndarray-method wrappers (they dominate on these small arrays).
 _min, _max, _any = np.minimum.reduce, np.maximum.reduce, np.logical_or.reduce
@@ -139,7 +155,8 @@ def _to_complex(points: np.ndarray) -> np.ndarray:
 
 
 def _to_points(z: np.ndarray) -> np.ndarray:
-    return np.stack([z.real, z.imag], axis=-1)
+    """A new ``(..., 2)`` float array (x, y) of complex points (``np.stack`` costs 4× more)."""
+    return np.ascontiguousarray(z).view(np.float64).reshape((*z.shape, 2)).copy()
 
 
 class World:
@@ -161,10 +178,13 @@ class World:
         debris_velocities: ``(K, 2)`` debris drift velocities, µm/s.
         brownian: Thermal noise on/off.
         substep_s: Integration step (default ``physics.substep_s``).
+        engine: ``"numba"`` (the jitted kernel) or ``"numpy"`` (the vectorised reference);
+            default :data:`DEFAULT_ENGINE`.
 
     Raises:
         ValueError: on inconsistent shapes, indices out of range, bodies outside the
-            workspace or overlapping bodies (the message names the offender).
+            workspace, overlapping bodies (the message names the offender) or an unknown
+            engine.
     """
 
     def __init__(
@@ -183,9 +203,14 @@ class World:
         debris_velocities: np.ndarray | None = None,
         brownian: bool = True,
         substep_s: float | None = None,
+        engine: str | None = None,
     ) -> None:
         if not isinstance(physics, PhysicsConfig):
             raise ValueError(f"physics must be a PhysicsConfig, got {type(physics).__name__}")
+        engine = DEFAULT_ENGINE if engine is None else engine
+        if engine not in ENGINES:
+            raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+        self.engine = engine
         self.physics = physics
         self.bead_types = tuple(bead_types)
         self.consts = forces.type_constants(physics, self.bead_types)
@@ -294,6 +319,8 @@ class World:
         self._time = 0.0
         self._geom: forces.RingGeometry | None = None
         self._pair: tuple[np.ndarray, np.ndarray] | None = None
+        self._model: KernelModel | None = None
+        self._log: KernelLog | None = None
         self._update_masks()
         self._check_inside_and_apart()
 
@@ -415,6 +442,8 @@ class World:
         if not np.isfinite(path).all():
             raise ValueError("ring_path must be finite")
         ext = self._external(external_force)
+        if self.engine == "numba":
+            return self._run_kernel(path, rng, ext, stop_on_escape, record)
         zpath = path[..., 0] + 1j * path[..., 1]
         escapes: list[EscapeRecord] = []
         contacts: set[tuple[int, int]] = set()
@@ -443,6 +472,139 @@ class World:
                 rec.append((self._time, self._x.copy(), self._ring.copy(), self._trapped.copy()))
         traj = self._trajectory(rec) if record else None
         return RunResult(tuple(escapes), tuple(sorted(contacts)), done, traj)
+
+    def _run_kernel(
+        self,
+        path: np.ndarray,
+        rng: np.random.Generator,
+        ext: np.ndarray | None,
+        stop_on_escape: bool,
+        record: bool,
+    ) -> RunResult:
+        """:meth:`run` by the numba kernel, with the numpy path's noise, events and records."""
+        from oet_gym.sim import _kernels
+
+        steps, m = len(path), self._m
+        draw = self.brownian and m > 0
+        if draw:
+            # The kernel draws nothing: the same normals as the numpy path, in its order.
+            before = rng.bit_generator.state if stop_on_escape else None
+            noise = _kernels.draw_noise(rng, steps, m)
+        else:
+            noise = np.zeros((steps, m, 2))
+        if self._model is None:
+            self._model = self._kernel_model()
+        log = self._log
+        if record or log is None or len(log.times) != steps + 1:
+            log = _kernels.new_log(self._n, m, steps, record)
+            self._log = None if record else log
+        ring_start = _to_points(self._ring)
+        path = np.ascontiguousarray(path)
+        # x, drift and trapped are updated in place through these views.
+        done, n_escapes, n_contacts = _kernels.run_substeps(
+            self._model,
+            self._x.view(np.float64).reshape(m, 2),
+            self._drift.view(np.float64).reshape(m, 2),
+            self._trapped,
+            self._time,
+            ring_start,
+            path,
+            noise,
+            np.zeros((m, 2)) if ext is None else ext.view(np.float64).reshape(m, 2),
+            ext is not None,
+            stop_on_escape,
+            log,
+        )
+        if draw and done < steps:
+            # Stopped early: leave rng where the numpy path (done draws) leaves it.
+            rng.bit_generator.state = before
+            _kernels.draw_noise(rng, done, m)
+        self._time = float(log.times[done])
+        if done:
+            self._ring = path[done - 1].copy().view(np.complex128).reshape(self._r)
+        self._geom = self._pair = None
+        if n_escapes:
+            self._update_masks()
+        return self._kernel_result(log, done, n_escapes, n_contacts, ring_start, path, record)
+
+    def _kernel_result(
+        self,
+        log: KernelLog,
+        done: int,
+        n_escapes: int,
+        n_contacts: int,
+        ring_start: np.ndarray,
+        path: np.ndarray,
+        record: bool,
+    ) -> RunResult:
+        """The :class:`RunResult` of a kernel run, as the numpy path reports it."""
+        n = self._n
+        rings = np.concatenate([ring_start[None], path[:done]]) if record or n_escapes else None
+        escapes = tuple(self._kernel_escape(log, e, rings) for e in range(n_escapes))
+        contacts = tuple(map(tuple, log.contact_pairs[:n_contacts].tolist()))
+        traj = None
+        if record:
+            traj = Trajectory(
+                time_s=log.times[: done + 1].copy(),
+                bead_positions=log.positions[: done + 1, :n].copy(),
+                ring_positions=rings,
+                trapped=log.trapped[: done + 1].copy(),
+                debris_positions=log.positions[: done + 1, n:].copy(),
+            )
+        return RunResult(escapes, contacts, done, traj)
+
+    def _kernel_escape(self, log: KernelLog, e: int, rings: np.ndarray) -> EscapeRecord:
+        b, s, ring = int(log.escape_bead[e]), int(log.escape_substep[e]), int(log.escape_ring[e])
+        fz, rho = float(log.escape_force[e]), float(log.escape_offset[e])
+        return EscapeRecord(
+            bead=b,
+            substep=s,
+            time_s=float(log.times[s]),
+            bead_position=(float(log.escape_position[e, 0]), float(log.escape_position[e, 1])),
+            ring_positions=rings[s].copy(),
+            offset_um=rho,
+            vertical_force_pn=fz,
+            ring=ring,
+            cause=self._escape_cause(b, bool(log.escape_lifted[e]), fz, rho, ring),
+        )
+
+    def _kernel_model(self) -> KernelModel:
+        """The world's constants for :func:`oet_gym.sim._kernels.run_substeps`."""
+        from oet_gym.sim import _kernels
+
+        ph = self.physics
+        w, h = self.workspace_um
+        c = np.ascontiguousarray
+        return _kernels.KernelModel(
+            n_beads=self._n,
+            radius=c(self._radius),
+            mobility=c(self._mobility),
+            step_mobility=c(self._a),
+            noise=c(self._noise),
+            push_scale=c(self._push_scale),
+            trap_force=c(self._trap_force, dtype=np.float64),
+            lift_peak=c(self._fz_max, dtype=np.float64),
+            weight=c(self._weight, dtype=np.float64),
+            lift_bound=c(self._gstar, dtype=np.float64),
+            own=c(self._own),
+            own_mid=c(self._own_mid, dtype=np.float64),
+            owner=c(self._owner),
+            ring_on=c(self._ring_on),
+            ring_mid=c(self._ring_mid, dtype=np.float64),
+            inner_gap=c(self._inner_gap),
+            outer_reach=c(self._outer_reach),
+            dipole=c(self._dipole, dtype=np.float64),
+            wall_margin=c(self._lo),
+            width=float(w),
+            height=float(h),
+            dt=float(self.substep_s),
+            escape_force=float(ph.escape_force_pn),
+            lift_width=float(ph.vertical_force_width_um),
+            push_width=float(ph.foreign_ring_width_um),
+            saturation=float(ph.trap_saturation_um),
+            has_dipole=self._has_dipole,
+            brownian=self.brownian,
+        )
 
     def _external(self, external_force: np.ndarray | None) -> np.ndarray | None:
         if external_force is None:
@@ -497,6 +659,7 @@ class World:
         self._trap_force_on = np.where(trapped, self._trap_force, 0.0)
         self._dip_weight = self._dipole * (trapped[:, None] & trapped[None, :])
         self._any_trapped = bool(trapped[:n].any())
+        self._model = None  # the kernel's constants depend on the masks: rebuilt on the next run
 
     def _own_offsets(self, geom: forces.RingGeometry) -> np.ndarray:
         """ρ: distance of every bead from its own ring's centre (inf without a ring)."""
@@ -532,16 +695,7 @@ class World:
             return
         for b in np.nonzero(escaped)[0].tolist():
             ring = int(np.argmax(terms[b]))
-            if lifted[b]:
-                where = (
-                    "its own ring's inner edge" if ring == self._own[b] else self._ring_name(ring)
-                )
-                cause = (
-                    f"vertical DEP {fz[b]:.2f} pN − weight {self._weight[b]:.2f} pN > "
-                    f"{ph.escape_force_pn:g} pN at {where} (offset {rho[b]:.2f} µm)"
-                )
-            else:
-                cause = f"left its ring (offset {rho[b]:.2f} µm ≥ {self._own_mid[b]:.2f} µm)"
+            cause = self._escape_cause(b, bool(lifted[b]), float(fz[b]), float(rho[b]), ring)
             out.append(
                 EscapeRecord(
                     bead=b,
@@ -557,6 +711,15 @@ class World:
             )
         self._trapped &= ~escaped
         self._update_masks()
+
+    def _escape_cause(self, b: int, lifted: bool, fz: float, rho: float, ring: int) -> str:
+        if lifted:
+            where = "its own ring's inner edge" if ring == self._own[b] else self._ring_name(ring)
+            return (
+                f"vertical DEP {fz:.2f} pN − weight {self._weight[b]:.2f} pN > "
+                f"{self.physics.escape_force_pn:g} pN at {where} (offset {rho:.2f} µm)"
+            )
+        return f"left its ring (offset {rho:.2f} µm ≥ {self._own_mid[b]:.2f} µm)"
 
     def _ring_name(self, ring: int) -> str:
         owner = int(self._owner[ring])
