@@ -130,3 +130,101 @@ def swept_conflicts(
                 out[m, 1] = j
                 m += 1
     return out[:m]
+
+
+#: Event codes of :func:`judge` (index into ``oet_gym.task.core.EVENT_NAMES``).
+NONE, ARRIVED_EVENT, ESCAPE_EVENT, COLLISION_EVENT = 0, 1, 2, 3
+
+
+@numba.njit(cache=True)
+def judge(
+    start: np.ndarray,
+    cells: np.ndarray,
+    types: np.ndarray,
+    status: np.ndarray,
+    codes: np.ndarray,
+    on_block: np.ndarray,
+    type_force: np.ndarray,
+    limit: np.ndarray,
+    goals: np.ndarray,
+    bead_positions: np.ndarray,
+    cell_um: float,
+    arrival_tolerance_um: float,
+    step_cost: float,
+    progress: float,
+    arrival: float,
+    failure: float,
+    rewards: np.ndarray,
+) -> None:
+    """Failures, arrivals and rewards of one step (steps 3–4 and 6 of ``OETTask.step``).
+
+    Args:
+        start: ``(N, 2)`` trap cells before the move.
+        cells: ``(N, 2)`` trap cells after the move.
+        types: ``(N,)`` type indices.
+        status: ``(N,)`` bead status before the step; updated in place (active beads may
+            become ESCAPED, COLLIDED or ARRIVED).
+        codes: ``(N,)`` int8 event codes, pre-filled with the backend's physical events of
+            active beads; completed in place. The first cause found wins.
+        on_block: ``(N,)`` bool, the trap now sits on an obstacle or an inflated impurity.
+        type_force: ``(T,)`` maximum trap force per type (the weaker bead escapes).
+        limit: ``(N, N)`` safe distance of every pair in µm.
+        goals: ``(N, 2)`` assigned goal cells.
+        bead_positions: ``(N, 2)`` bead centres (x, y) in µm after the move.
+        cell_um: Cell side in µm.
+        arrival_tolerance_um: Bead–goal distance below which a bead on its goal cell arrives.
+        step_cost: Reward weights (see ``RewardConfig``).
+        progress: Reward per cell gained towards the goal.
+        arrival: Arrival bonus.
+        failure: Failure penalty.
+        rewards: ``(N,)`` output, 0 for beads that were not active.
+    """
+    n = cells.shape[0]
+    was_active = status == 0
+    present = (status == 0) | (status == 1)
+    # swept safe-distance conflicts: every active member fails, the weaker by escape
+    for i in range(n):
+        if not present[i]:
+            continue
+        for j in range(i + 1, n):
+            if not present[j] or not (was_active[i] or was_active[j]):
+                continue
+            rx = (start[i, 1] - start[j, 1]) * cell_um
+            ry = (start[i, 0] - start[j, 0]) * cell_um
+            vx = ((cells[i, 1] - start[i, 1]) - (cells[j, 1] - start[j, 1])) * cell_um
+            vy = ((cells[i, 0] - start[i, 0]) - (cells[j, 0] - start[j, 0])) * cell_um
+            vv = vx * vx + vy * vy
+            s = 0.0
+            if vv > 0.0:
+                s = min(1.0, max(0.0, -(rx * vx + ry * vy) / vv))
+            cx = rx + s * vx
+            cy = ry + s * vy
+            if cx * cx + cy * cy >= limit[i, j] * limit[i, j]:
+                continue
+            fi, fj = type_force[types[i]], type_force[types[j]]
+            if was_active[i] and codes[i] == NONE:
+                codes[i] = ESCAPE_EVENT if fi <= fj else COLLISION_EVENT
+            if was_active[j] and codes[j] == NONE:
+                codes[j] = ESCAPE_EVENT if fj <= fi else COLLISION_EVENT
+    tol2 = arrival_tolerance_um * arrival_tolerance_um
+    for i in range(n):
+        if not was_active[i]:
+            rewards[i] = 0.0
+            continue
+        if codes[i] == NONE and on_block[i]:
+            codes[i] = COLLISION_EVENT
+        d0r, d0c = start[i, 0] - goals[i, 0], start[i, 1] - goals[i, 1]
+        d1r, d1c = cells[i, 0] - goals[i, 0], cells[i, 1] - goals[i, 1]
+        gained = np.sqrt(d0r * d0r + d0c * d0c) - np.sqrt(d1r * d1r + d1c * d1c)
+        r = -step_cost + progress * gained
+        if codes[i] != NONE:
+            status[i] = 2 if codes[i] == ESCAPE_EVENT else 3
+            r += failure
+        elif d1r == 0 and d1c == 0:
+            ex = bead_positions[i, 0] - (goals[i, 1] + 0.5) * cell_um
+            ey = bead_positions[i, 1] - (goals[i, 0] + 0.5) * cell_um
+            if ex * ex + ey * ey < tol2:
+                status[i] = 1
+                codes[i] = ARRIVED_EVENT
+                r += arrival
+        rewards[i] = r

@@ -45,6 +45,8 @@ EVENT_NONE = "none"
 EVENT_ARRIVED = "arrived"
 EVENT_ESCAPE = "escape"
 EVENT_COLLISION = "collision"
+#: Event names by the codes of :func:`oet_gym.task._kernels.judge`.
+EVENT_NAMES = (EVENT_NONE, EVENT_ARRIVED, EVENT_ESCAPE, EVENT_COLLISION)
 
 
 @dataclass(frozen=True)
@@ -108,6 +110,7 @@ class OETTask:
             [wall_margin_mask(float(r), config.cell_um, config.grid_shape) for r in self.type_radii]
         )
         self._no_discs = np.zeros((0, 3))
+        self._nowhere = np.zeros(self.n, dtype=bool)
         self._limit = self.safe_distances[self.types][:, self.types]
         self._obstacle_cells = np.asarray(config.obstacle_cells, dtype=np.int64).reshape(-1, 2)
         self._obstacle_cells.setflags(write=False)
@@ -196,83 +199,72 @@ class OETTask:
         invalid = active & ~self._reachable[self.types, target[:, 0] + 1, target[:, 1] + 1]
         target[invalid] = self.cells[invalid]
         target.setflags(write=False)  # a new array every step, shared with the snapshot
-        dist_before = self._goal_distance()
         start_cells = self.cells
         self.cells = target
-        present = (self.status == ACTIVE) | (self.status == ARRIVED)
+        goals = self.goal_cells[self.assigned]
         self.world = self.backend.step(cell_centres(self.cells, cfg.cell_um), rng)
 
-        events = [EVENT_NONE] * self.n
-        failed = np.zeros(self.n, dtype=bool)
-
-        def fail(i: int, kind: str) -> None:
-            if self.status[i] == ACTIVE and not failed[i]:
-                failed[i] = True
-                events[i] = kind
-
+        codes = np.zeros(self.n, dtype=np.int8)
         for ev in self.world.events:
-            fail(ev.bead, EVENT_ESCAPE if ev.kind == "escape" else EVENT_COLLISION)
-            if ev.kind == "collision" and ev.other is not None and ev.other >= 0:
-                fail(ev.other, EVENT_COLLISION)
-        # the compiled twin of conflict_pairs(start, types, table, active, end=..., present=...)
-        pairs = _kernels.swept_conflicts(
-            start_cells * cfg.cell_um, self.cells * cfg.cell_um, self._limit, active, present
-        )
-        for i, j in pairs.tolist():
-            fi, fj = self.type_force[self.types[i]], self.type_force[self.types[j]]
-            fail(i, EVENT_ESCAPE if fi <= fj else EVENT_COLLISION)
-            fail(j, EVENT_ESCAPE if fj <= fi else EVENT_COLLISION)
+            kind = _kernels.ESCAPE_EVENT if ev.kind == "escape" else _kernels.COLLISION_EVENT
+            for b in (ev.bead, ev.other if ev.kind == "collision" else None):
+                if b is not None and b >= 0 and active[b] and codes[b] == _kernels.NONE:
+                    codes[b] = kind
         debris = self._debris()
         discs = self.occupancy.disc_masks(debris) if len(debris) else None
         if discs is not None or len(self._obstacle_cells):
-            canvas = self.occupancy.canvas(
-                self.cells, self.types, np.zeros(self.n, dtype=bool), discs
-            )
+            canvas = self.occupancy.canvas(self.cells, self.types, np.zeros(self.n, bool), discs)
             on_block = self.occupancy.blocked_at(canvas, self.cells, self.types)
-            for i in np.flatnonzero(active & on_block):
-                fail(int(i), EVENT_COLLISION)
+        else:
+            on_block = self._nowhere
         # arrived beads that the world knocked out of their trap free their goal again
         lost = (self.status == ARRIVED) & ~self.world.trapped
         if lost.any():
             self.goal_taken[self.assigned[lost]] = False
             self.status[lost] = ESCAPED
             self.backend.release(np.flatnonzero(lost))
-        fail_idx = np.flatnonzero(failed)
-        for i in fail_idx:
-            self.status[i] = ESCAPED if events[i] == EVENT_ESCAPE else COLLIDED
-        if len(fail_idx):
-            self.backend.release(fail_idx)
-        if len(fail_idx) or lost.any():
+        rw = cfg.rewards
+        rewards = np.empty(self.n)
+        # steps 3-4: conflicts (the compiled twin of safe_distance.conflict_pairs with the
+        # move's end points), obstacles, arrivals; step 6: rewards
+        _kernels.judge(
+            start_cells,
+            self.cells,
+            self.types,
+            self.status,
+            codes,
+            on_block,
+            self.type_force,
+            self._limit,
+            goals,
+            self.world.bead_positions,
+            cfg.cell_um,
+            cfg.arrival_tolerance_um,
+            rw.step_cost,
+            rw.progress,
+            rw.arrival,
+            rw.failure,
+            rewards,
+        )
+        arrived = codes == _kernels.ARRIVED_EVENT
+        if arrived.any():
+            self.goal_taken[self.assigned[arrived]] = True
+        failed = codes >= _kernels.ESCAPE_EVENT
+        if failed.any() or lost.any():
+            if failed.any():
+                self.backend.release(np.flatnonzero(failed))
             debris = self._debris()
             discs = self.occupancy.disc_masks(debris)
-
-        bead_pos = self.world.bead_positions
-        goal_here = self.goal_cells[self.assigned]
-        on_goal = (self.cells == goal_here).all(axis=1)
-        off = bead_pos - cell_centres(goal_here, cfg.cell_um)
-        close = (off * off).sum(axis=1) < cfg.arrival_tolerance_um**2
-        arrived = (self.status == ACTIVE) & on_goal & close
-        self.status[arrived] = ARRIVED
-        self.goal_taken[self.assigned[arrived]] = True
-        for i in np.flatnonzero(arrived):
-            events[i] = EVENT_ARRIVED
-
-        dist_after = self._goal_distance()
-        rw = cfg.rewards
-        rewards = np.where(active, -rw.step_cost + rw.progress * (dist_before - dist_after), 0.0)
-        rewards += rw.arrival * arrived + rw.failure * failed
+        events = tuple(EVENT_NAMES[c] for c in codes.tolist())
         self.step_index += 1
         assigned = False
         if cfg.goal_assignment == "periodic" and self.step_index % cfg.assignment_period == 0:
             self._assign()
             assigned = True
         terminated = active & (self.status != ACTIVE)
-        return self._result(rewards, terminated, tuple(events), invalid, assigned, debris, discs)
+        return self._result(rewards, terminated, events, invalid, assigned, debris, discs)
 
     # ------------------------------------------------------------------ parts
-    def _goal_distance(self) -> np.ndarray:
-        return np.hypot(*(self.cells - self.goal_cells[self.assigned]).T.astype(np.float64))
-
     def _debris(self) -> np.ndarray:
         """``(K, 3)`` free discs: impurities, and beads that float free after failing."""
         assert self.world is not None
