@@ -53,6 +53,8 @@ def _cost_kernel(
     n_beads: int,
     discount: float,
     obstacle_weight: float,
+    pairs: np.ndarray,
+    skipped: float,
 ) -> np.ndarray:
     m, g, k = beads.shape[0], goals.shape[0], points.shape[0]
     cost = np.empty((m, g))
@@ -60,6 +62,9 @@ def _cost_kernel(
     extra = np.empty(k)
     for i in range(m):
         for j in range(g):
+            if not pairs[i, j]:
+                cost[i, j] = skipped
+                continue
             d0 = goals[j, 0] - beads[i, 0]
             d1 = goals[j, 1] - beads[i, 1]
             cost[i, j] = abs(d0) + abs(d1)
@@ -76,18 +81,23 @@ def _cost_kernel(
                 if s <= 0.0 or s >= 1.0 or off >= radii[i, q]:
                     continue
                 if q < n_beads:
-                    along[n_block] = s
-                    extra[n_block] = _detour(off, radii[i, q])
+                    # insertion sort by position along the segment (few blockers)
+                    e = _detour(off, radii[i, q])
+                    p = n_block
+                    while p > 0 and along[p - 1] > s:
+                        along[p] = along[p - 1]
+                        extra[p] = extra[p - 1]
+                        p -= 1
+                    along[p] = s
+                    extra[p] = e
                     n_block += 1
                 else:
                     cost[i, j] += obstacle_weight * _detour(off, radii[i, q])
-            if n_block:
-                # the w-th bead along the segment (w = 1, 2, ...) weighs γ^w
-                order = np.argsort(along[:n_block], kind="mergesort")
-                weight = discount
-                for w in range(n_block):
-                    cost[i, j] += weight * extra[order[w]]
-                    weight *= discount
+            # the w-th bead along the segment (w = 1, 2, ...) weighs γ^w
+            weight = discount
+            for w in range(n_block):
+                cost[i, j] += weight * extra[w]
+                weight *= discount
     return cost
 
 
@@ -100,6 +110,8 @@ def assignment_cost(
     obstacle_radii: np.ndarray,
     discount: float,
     obstacle_weight: float,
+    pairs: np.ndarray | None = None,
+    skipped: float = np.inf,
 ) -> np.ndarray:
     """The ``(m, g)`` cost matrix of eq. (2) (our reading, see the module docstring).
 
@@ -117,6 +129,8 @@ def assignment_cost(
         obstacle_radii: ``(L,)`` or ``(m, L)`` their detour radii, in cells.
         discount: γ, the weight of the w-th bead on the line is γ^w.
         obstacle_weight: λ.
+        pairs: Optional ``(m, g)`` bool: compute only these entries...
+        skipped: ...and give the others this value (default +inf: forbidden).
     """
     beads = np.asarray(bead_cells, dtype=np.float64).reshape(-1, 2)
     goals = np.asarray(goal_cells, dtype=np.float64).reshape(-1, 2)
@@ -131,6 +145,8 @@ def assignment_cost(
         axis=1,
     )
     points = np.concatenate([others, obstacles])
+    if pairs is None:
+        pairs = np.ones((m, len(goals)), dtype=bool)
     return _cost_kernel(
         beads,
         goals,
@@ -139,6 +155,8 @@ def assignment_cost(
         len(others),
         float(discount),
         float(obstacle_weight),
+        np.ascontiguousarray(pairs, dtype=np.bool_),
+        float(skipped),
     )
 
 

@@ -314,12 +314,11 @@ class OETTask:
             obstacle_r,
             cfg.detour_discount,
             cfg.obstacle_weight,
+            pairs=bead_types[:, None] == self.types[goals][None, :],
         )
-        # Within each type: pairs across types cost more than any within-type assignment in
-        # total, so one Kuhn–Munkres solve equals the separate per-type solves (every type
-        # has at least as many free goals as active beads).
-        cross = bead_types[:, None] != self.types[goals][None, :]
-        cost[cross] = 1.0 + len(beads) * (cost.max(initial=0.0) + 1.0)
+        # Pairs across types are forbidden (infinite cost), so this one Kuhn–Munkres solve is
+        # the separate per-type solves together (every type has at least as many free goals
+        # as active beads).
         self.assigned[beads] = goals[assign_goals(cost)]
 
     def _snapshot(self, assigned: bool, goals: np.ndarray, debris: np.ndarray) -> TaskSnapshot:
