@@ -333,7 +333,10 @@ class OETTask:
                     for t in range(cfg.n_types)
                 ),
             )
-        return TaskSnapshot(
+        status = self.status.copy()
+        for arr in (status, goals, debris):
+            arr.setflags(write=False)
+        return TaskSnapshot._from_frozen(
             step=self.step_index,
             grid_shape=cfg.grid_shape,
             cell_um=cfg.cell_um,
@@ -344,7 +347,7 @@ class OETTask:
             trap_positions_um=self.world.trap_positions,
             bead_positions_um=self.world.bead_positions,
             goals=goals,
-            status=self.status.copy(),
+            status=status,
             goal_cells=self._goal_cells_by_type,
             free_goals=self._free_goals_cache[1],
             obstacle_cells=self._obstacle_cells,

@@ -79,6 +79,16 @@ class TaskSnapshot:
                 parts.append(arr)
             object.__setattr__(self, name, tuple(parts))
 
+    @classmethod
+    def _from_frozen(cls, **fields: object) -> TaskSnapshot:
+        """Build without the freezing pass; every array given must already be read-only.
+
+        For the task's hot path, which hands over arrays it never writes again.
+        """
+        obj = object.__new__(cls)
+        obj.__dict__.update(fields)
+        return obj
+
     def __eq__(self, other: object) -> bool:
         """Field-by-field equality (arrays compared by value)."""
         if not isinstance(other, TaskSnapshot):
