@@ -72,8 +72,11 @@ class BackendState:
             "debris_positions",
             "debris_radii",
         ):
-            arr = np.array(getattr(self, name), copy=True)
-            arr.setflags(write=False)
+            arr = getattr(self, name)
+            # an owned read-only array cannot change under us; anything else is copied
+            if not isinstance(arr, np.ndarray) or arr.flags.writeable or arr.base is not None:
+                arr = np.array(arr, copy=True)
+                arr.setflags(write=False)
             object.__setattr__(self, name, arr)
 
 

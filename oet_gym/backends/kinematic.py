@@ -49,9 +49,9 @@ class KinematicBackend:
                 f"bead_positions must be a finite (N, 2) array, got shape {bead_positions.shape}"
             )
         self._types = np.asarray(bead_types, dtype=np.int64)
-        self._traps = bead_positions.copy()
-        self._beads = bead_positions.copy()
-        self._on = np.ones(len(bead_positions), dtype=bool)
+        self._traps = _frozen(bead_positions.copy())
+        self._beads = self._traps
+        self._on = _frozen(np.ones(len(bead_positions), dtype=bool))
         self._time = 0.0
         imp = spawn_impurities(self.config, bead_positions, self._types, rng)
         self._debris, self._debris_r, self._debris_v = (
@@ -70,7 +70,7 @@ class KinematicBackend:
                 f"trap_targets must be a finite {self._traps.shape} array, got {trap_targets.shape}"
             )
         dt = self.config.control_period_s
-        self._traps[self._on] = trap_targets[self._on]
+        self._traps = _frozen(np.where(self._on[:, None], trap_targets, self._traps))
         self._noise(rng)
         if len(self._debris):
             d = self.config.disturbances
@@ -97,20 +97,27 @@ class KinematicBackend:
 
     def release(self, beads: np.ndarray) -> None:
         """Switch off traps; the beads stay where they are."""
-        self._on[np.asarray(beads, dtype=np.int64)] = False
+        on = self._on.copy()
+        on[np.asarray(beads, dtype=np.int64)] = False
+        self._on = _frozen(on)
 
     def close(self) -> None:
         """Nothing to release."""
 
     def _noise(self, rng: np.random.Generator) -> None:
+        """Trapped beads sit on their traps (plus noise); released beads stay put."""
         sigma = self.config.disturbances.position_noise_um
         on = self._on
-        self._beads[on] = self._traps[on]
+        beads = self._traps
         if sigma > 0 and on.any():
-            self._beads[on] += rng.normal(scale=sigma, size=(int(on.sum()), 2))
+            beads = self._traps.copy()
+            beads[on] += rng.normal(scale=sigma, size=(int(on.sum()), 2))
+        if not on.all():
+            beads = np.where(on[:, None], beads, self._beads)
+        self._beads = _frozen(beads) if beads.flags.writeable else beads
 
     def _state(self, events: tuple) -> BackendState:
-        return BackendState(
+        return BackendState(  # owned read-only arrays are shared, the rest copied
             bead_positions=self._beads,
             trap_positions=self._traps,
             trapped=self._on,
@@ -120,3 +127,8 @@ class KinematicBackend:
             time_s=self._time,
             events=events,
         )
+
+
+def _frozen(arr: np.ndarray) -> np.ndarray:
+    arr.setflags(write=False)
+    return arr

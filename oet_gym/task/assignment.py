@@ -45,7 +45,7 @@ def _detour(offset: float, radius: float) -> float:
 
 
 @numba.njit(cache=True)
-def _cost_kernel(
+def eq2_cost_kernel(
     beads: np.ndarray,
     goals: np.ndarray,
     points: np.ndarray,
@@ -56,6 +56,11 @@ def _cost_kernel(
     pairs: np.ndarray,
     skipped: float,
 ) -> np.ndarray:
+    """Compiled core of :func:`assignment_cost` (same arguments, arrays already stacked).
+
+    ``points`` are the other beads (the first ``n_beads``) then the obstacles, ``radii``
+    their ``(m, K + L)`` detour radii per moving bead, all float64 in cells.
+    """
     m, g, k = beads.shape[0], goals.shape[0], points.shape[0]
     cost = np.empty((m, g))
     along = np.empty(k)
@@ -147,7 +152,7 @@ def assignment_cost(
     points = np.concatenate([others, obstacles])
     if pairs is None:
         pairs = np.ones((m, len(goals)), dtype=bool)
-    return _cost_kernel(
+    return eq2_cost_kernel(
         beads,
         goals,
         points,

@@ -35,7 +35,7 @@ from oet_gym.config import OETConfig
 from oet_gym.patterns import PatternContext, get_pattern
 from oet_gym.safe_distance import resolve_safe_distances
 from oet_gym.task import _kernels
-from oet_gym.task.assignment import assign_goals, assignment_cost
+from oet_gym.task.assignment import assign_goals, eq2_cost_kernel
 from oet_gym.task.grid import cell_centres, positions_to_cells, wall_margin_mask
 from oet_gym.task.occupancy import OccupancyModel
 from oet_gym.task.scenario import check_layout, sample_layout
@@ -112,6 +112,7 @@ class OETTask:
         self._no_discs = np.zeros((0, 3))
         self._nowhere = np.zeros(self.n, dtype=bool)
         self._limit = self.safe_distances[self.types][:, self.types]
+        self._safe_cells = self.safe_distances / config.cell_um
         self._obstacle_cells = np.asarray(config.obstacle_cells, dtype=np.int64).reshape(-1, 2)
         self._obstacle_cells.setflags(write=False)
         self._goal_cells_by_type: tuple[np.ndarray, ...] = ()
@@ -291,34 +292,41 @@ class OETTask:
         if not len(beads):
             return
         goals = np.flatnonzero(~self.goal_taken)
-        debris = self._debris()
-        obstacles = np.concatenate([debris[:, [1, 0]] / cfg.cell_um - 0.5, self._obstacle_xy])
-        others = np.flatnonzero((self.status == ACTIVE) | (self.status == ARRIVED))
+        others = np.flatnonzero(self.status <= ARRIVED)  # active and arrived beads
         bead_types = self.types[beads]
-        bead_r = self.type_radii[bead_types][:, None] / cfg.cell_um
-        obstacle_r = np.concatenate(
-            [
-                debris[:, 2][None, :] / cfg.cell_um + bead_r,
-                np.broadcast_to(0.5 + bead_r, (len(beads), len(self._obstacle_xy))),
-            ],
-            axis=1,
+        points = self.cells[others].astype(np.float64)
+        radii = self._safe_cells[bead_types][:, self.types[others]]
+        debris = self._debris()
+        if len(debris) or len(self._obstacle_xy):
+            # impurities and free beads (centres in cells) and static obstacle cells, each
+            # inflated by the moving bead's radius
+            bead_r = self.type_radii[bead_types][:, None] / cfg.cell_um
+            points = np.concatenate(
+                [points, debris[:, [1, 0]] / cfg.cell_um - 0.5, self._obstacle_xy]
+            )
+            radii = np.concatenate(
+                [
+                    radii,
+                    debris[:, 2][None, :] / cfg.cell_um + bead_r,
+                    np.broadcast_to(0.5 + bead_r, (len(beads), len(self._obstacle_xy))),
+                ],
+                axis=1,
+            )
+        # One matrix for all (bead, goal) pairs; pairs across types are forbidden (infinite
+        # cost), so this one Kuhn–Munkres solve is the separate per-type solves together
+        # (every type has at least as many free goals as active beads). A bead sits at the
+        # start of its own segments, where it never counts as blocking.
+        cost = eq2_cost_kernel(
+            self.cells[beads].astype(np.float64),
+            self.goal_cells[goals].astype(np.float64),
+            points,
+            np.ascontiguousarray(radii),
+            len(others),
+            float(cfg.detour_discount),
+            float(cfg.obstacle_weight),
+            bead_types[:, None] == self.types[goals][None, :],
+            np.inf,
         )
-        # One matrix for all (bead, goal) pairs (cheaper than one per type at these sizes).
-        # A bead sits at the start of its own segments, where it never counts as blocking.
-        cost = assignment_cost(
-            self.cells[beads],
-            self.goal_cells[goals],
-            self.cells[others],
-            self.safe_distances[bead_types][:, self.types[others]] / cfg.cell_um,
-            obstacles,
-            obstacle_r,
-            cfg.detour_discount,
-            cfg.obstacle_weight,
-            pairs=bead_types[:, None] == self.types[goals][None, :],
-        )
-        # Pairs across types are forbidden (infinite cost), so this one Kuhn–Munkres solve is
-        # the separate per-type solves together (every type has at least as many free goals
-        # as active beads).
         self.assigned[beads] = goals[assign_goals(cost)]
 
     def _snapshot(self, assigned: bool, goals: np.ndarray, debris: np.ndarray) -> TaskSnapshot:
