@@ -160,17 +160,18 @@ class OETParallelEnv(ParallelEnv):
             raise ValueError(
                 f"actions must be a dict {{agent_id: action}}, got {type(actions).__name__}"
             )
-        joint = np.zeros(len(self.possible_agents), dtype=np.int64)
+        index = self._index
+        joint = [0] * len(self.possible_agents)
         for agent, action in actions.items():
-            if agent not in self._index:
+            i = index.get(agent)
+            if i is None:
                 raise ValueError(f"unknown agent id {agent!r}; agents are {self.possible_agents}")
-            joint[self._index[agent]] = check_action(action, agent)
-        acting = list(self.agents)
-        result = self.task.step(joint, self.np_random)
+            joint[i] = check_action(action, agent)
+        acting = self.agents
+        result = self.task.step(np.array(joint, dtype=np.int64), self.np_random)
         self._last = result
         obs = self._observations(result, acting)
         infos = self._infos(result, acting)
-        index = self._index
         reward_list = result.rewards.tolist()
         terminated = result.terminated.tolist()
         rewards = {a: reward_list[index[a]] for a in acting}
