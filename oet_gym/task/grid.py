@@ -24,24 +24,6 @@ def positions_to_cells(
     return np.stack([rows, cols], axis=-1).astype(np.int64)
 
 
-def in_bounds(cells: np.ndarray, grid_shape: tuple[int, int]) -> np.ndarray:
-    """Bool mask of cells inside the grid."""
-    cells = np.asarray(cells)
-    return (
-        (cells[..., 0] >= 0)
-        & (cells[..., 0] < grid_shape[0])
-        & (cells[..., 1] >= 0)
-        & (cells[..., 1] < grid_shape[1])
-    )
-
-
-def disc_cells_mask(
-    centres_um: np.ndarray, radii_um: np.ndarray, cell_um: float, grid_shape: tuple[int, int]
-) -> np.ndarray:
-    """``(H, W)`` bool: cells whose centre lies strictly inside any of the given discs."""
-    return inflated_disc_masks(centres_um, radii_um, np.zeros(1), cell_um, grid_shape)[0]
-
-
 def inflated_disc_masks(
     centres_um: np.ndarray,
     radii_um: np.ndarray,

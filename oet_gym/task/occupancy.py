@@ -186,7 +186,8 @@ def project_to_patch(rel: np.ndarray, patch_shape: tuple[int, int]) -> np.ndarra
     """Patch cells of goals at offsets ``rel`` (``(n, 2)`` rows, cols) from the patch centre.
 
     A goal outside the patch is marked on the patch edge, on the straight line from the
-    centre towards it (the paper's Fig. 4).
+    centre towards it (the paper's Fig. 4). The numpy reference of what the compiled
+    :func:`oet_gym.task._kernels.observe` draws (the tests check they agree).
     """
     h, w = patch_shape
     centre = np.array([h // 2, w // 2])
