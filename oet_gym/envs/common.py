@@ -30,6 +30,8 @@ def observation_dict_space(config: OETConfig) -> spaces.Dict:
 
 
 _FAST_INT = (int, np.int64, np.int32)
+#: Render modes of every env adapter.
+RENDER_MODES = ("rgb_array", "ansi")
 
 
 def check_action(action: Any, who: str) -> int:
@@ -49,7 +51,7 @@ def check_action(action: Any, who: str) -> int:
         )
     if not isinstance(value, numbers.Integral):
         if isinstance(value, numbers.Real) and float(value).is_integer():
-            value = int(value)
+            value = int(float(value))
         else:
             raise ValueError(
                 f"action for {who} must be an integer in [0, {N_ACTIONS}), got {action!r}"

@@ -11,13 +11,13 @@ from gymnasium import spaces
 from oet_gym.actions import N_ACTIONS
 from oet_gym.backends import make_backend
 from oet_gym.config import OETConfig, make_config
-from oet_gym.envs.common import check_action, observation_dict_space, render_frame
+from oet_gym.envs.common import RENDER_MODES, check_action, observation_dict_space, render_frame
 from oet_gym.task import ACTIVE, OETTask, TaskStep
 from oet_gym.task.occupancy import N_CHANNELS
 
 __all__ = ["OETEnv", "OETSingleEnv"]
 
-_METADATA = {"render_modes": ["rgb_array", "ansi"], "render_fps": 4}
+_METADATA: dict[str, Any] = {"render_modes": list(RENDER_MODES), "render_fps": 4}
 
 
 class _TaskEnv(gym.Env):
@@ -32,7 +32,7 @@ class _TaskEnv(gym.Env):
         overrides: dict[str, Any],
     ) -> None:
         self.config = make_config(config, **overrides)
-        if render_mode is not None and render_mode not in _METADATA["render_modes"]:
+        if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(
                 f"render_mode={render_mode!r} is invalid: "
                 f"allowed {_METADATA['render_modes']} or None"

@@ -12,7 +12,7 @@ from pettingzoo import ParallelEnv
 from oet_gym.actions import N_ACTIONS
 from oet_gym.backends import make_backend
 from oet_gym.config import OETConfig, make_config
-from oet_gym.envs.common import check_action, observation_dict_space, render_frame
+from oet_gym.envs.common import RENDER_MODES, check_action, observation_dict_space, render_frame
 from oet_gym.task import ACTIVE, OETTask, TaskStep
 from oet_gym.types import AgentID
 
@@ -87,7 +87,7 @@ class OETParallelEnv(ParallelEnv):
     ) -> None:
         """Build the env from a config and/or keyword overrides (see the class docstring)."""
         self.config = make_config(config, **overrides)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+        if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(
                 f"render_mode={render_mode!r} is invalid: "
                 f"allowed {self.metadata['render_modes']} or None"

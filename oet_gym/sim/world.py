@@ -515,7 +515,7 @@ class World:
             stop_on_escape,
             log,
         )
-        if draw and done < steps:
+        if draw and done < steps and before is not None:
             # Stopped early: leave rng where the numpy path (done draws) leaves it.
             rng.bit_generator.state = before
             _kernels.draw_noise(rng, done, m)
@@ -539,7 +539,11 @@ class World:
     ) -> RunResult:
         """The :class:`RunResult` of a kernel run, as the numpy path reports it."""
         n = self._n
-        rings = np.concatenate([ring_start[None], path[:done]]) if record or n_escapes else None
+        rings = (
+            np.concatenate([ring_start[None], path[:done]])
+            if record or n_escapes
+            else np.zeros((0, *ring_start.shape))
+        )
         escapes = tuple(self._kernel_escape(log, e, rings) for e in range(n_escapes))
         contacts = tuple(map(tuple, log.contact_pairs[:n_contacts].tolist()))
         traj = None
