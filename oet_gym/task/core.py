@@ -198,7 +198,8 @@ class OETTask:
         actions = np.where(active, np.asarray(actions, dtype=np.int64), 0)
         target = self.cells + self._deltas[actions]
         invalid = active & ~self._reachable[self.types, target[:, 0] + 1, target[:, 1] + 1]
-        target[invalid] = self.cells[invalid]
+        if invalid.any():
+            target[invalid] = self.cells[invalid]
         target.setflags(write=False)  # a new array every step, shared with the snapshot
         start_cells = self.cells
         self.cells = target
@@ -219,8 +220,11 @@ class OETTask:
         else:
             on_block = self._nowhere
         # arrived beads that the world knocked out of their trap free their goal again
-        lost = (self.status == ARRIVED) & ~self.world.trapped
-        if lost.any():
+        lost = self._nowhere
+        if (
+            self.world.trapped.sum() < self.n
+            and (lost := (self.status == ARRIVED) & ~self.world.trapped).any()
+        ):
             self.goal_taken[self.assigned[lost]] = False
             self.status[lost] = ESCAPED
             self.backend.release(np.flatnonzero(lost))
@@ -247,16 +251,18 @@ class OETTask:
             rw.failure,
             rewards,
         )
-        arrived = codes == _kernels.ARRIVED_EVENT
-        if arrived.any():
-            self.goal_taken[self.assigned[arrived]] = True
-        failed = codes >= _kernels.ESCAPE_EVENT
-        if failed.any() or lost.any():
+        code_list = codes.tolist()
+        events = tuple(EVENT_NAMES[c] for c in code_list)
+        if any(code_list):
+            arrived = codes == _kernels.ARRIVED_EVENT
+            if arrived.any():
+                self.goal_taken[self.assigned[arrived]] = True
+            failed = codes >= _kernels.ESCAPE_EVENT
             if failed.any():
                 self.backend.release(np.flatnonzero(failed))
+        if self._debris_changed(codes, lost):
             debris = self._debris()
             discs = self.occupancy.disc_masks(debris)
-        events = tuple(EVENT_NAMES[c] for c in codes.tolist())
         self.step_index += 1
         assigned = False
         if cfg.goal_assignment == "periodic" and self.step_index % cfg.assignment_period == 0:
@@ -266,6 +272,11 @@ class OETTask:
         return self._result(rewards, terminated, events, invalid, assigned, debris, discs)
 
     # ------------------------------------------------------------------ parts
+    @staticmethod
+    def _debris_changed(codes: np.ndarray, lost: np.ndarray) -> bool:
+        """Beads that failed or were knocked out this step now float free as discs."""
+        return bool((codes >= _kernels.ESCAPE_EVENT).any() or lost.any())
+
     def _debris(self) -> np.ndarray:
         """``(K, 3)`` free discs: impurities, and beads that float free after failing."""
         assert self.world is not None
@@ -375,21 +386,22 @@ class OETTask:
         debris: np.ndarray,
         discs: np.ndarray | None,
     ) -> TaskStep:
-        present = (self.status == ACTIVE) | (self.status == ARRIVED)
+        present = self.status <= ARRIVED  # active and arrived beads hold their traps
         canvas = self.occupancy.canvas(self.cells, self.types, present, discs)
         goals = self.goal_cells[self.assigned]
         maps, masks = self.occupancy.observe(canvas, self.cells, self.types, goals, present)
-        done = self.status != ACTIVE
-        masks[done] = 0
-        masks[done, 0] = 1
+        if not (self.status == ACTIVE).all():
+            done = self.status != ACTIVE
+            masks[done] = 0
+            masks[done, 0] = 1
         return TaskStep(
             maps=maps,
             action_mask=masks,
-            rewards=np.asarray(rewards, dtype=np.float64),
-            terminated=np.asarray(terminated, dtype=bool),
+            rewards=rewards,
+            terminated=terminated,
             truncated=self.step_index >= self.config.max_steps,
             events=events,
-            invalid_action=np.asarray(invalid, dtype=bool),
+            invalid_action=invalid,
             snapshot=self._snapshot(assigned, goals, debris),
         )
 
