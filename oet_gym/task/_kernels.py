@@ -115,21 +115,32 @@ def swept_conflicts(
         for j in range(i + 1, n):
             if not present[j] or not (mask[i] or mask[j]):
                 continue
-            rx = start[i, 0] - start[j, 0]
-            ry = start[i, 1] - start[j, 1]
-            vx = (end[i, 0] - start[i, 0]) - (end[j, 0] - start[j, 0])
-            vy = (end[i, 1] - start[i, 1]) - (end[j, 1] - start[j, 1])
-            vv = vx * vx + vy * vy
-            s = 0.0
-            if vv > 0.0:
-                s = min(1.0, max(0.0, -(rx * vx + ry * vy) / vv))
-            cx = rx + s * vx
-            cy = ry + s * vy
-            if cx * cx + cy * cy < limit[i, j] * limit[i, j]:
+            if closest_approach2(start, end, i, j, 1.0) < limit[i, j] * limit[i, j]:
                 out[m, 0] = i
                 out[m, 1] = j
                 m += 1
     return out[:m]
+
+
+@numba.njit(cache=True)
+def closest_approach2(start: np.ndarray, end: np.ndarray, i: int, j: int, scale: float) -> float:
+    """Squared smallest distance of traps i and j moving linearly from ``start`` to ``end``.
+
+    Coordinates are multiplied by ``scale`` (1 for µm, ``cell_um`` for cells); the axis
+    order does not matter.
+    """
+    rx = (start[i, 0] - start[j, 0]) * scale
+    ry = (start[i, 1] - start[j, 1]) * scale
+    vx = ((end[i, 0] - start[i, 0]) - (end[j, 0] - start[j, 0])) * scale
+    vy = ((end[i, 1] - start[i, 1]) - (end[j, 1] - start[j, 1])) * scale
+    vv = vx * vx + vy * vy
+    s = 0.0
+    if vv > 0.0:
+        # closest approach of the relative motion r0 + s·v, s ∈ [0, 1]
+        s = min(1.0, max(0.0, -(rx * vx + ry * vy) / vv))
+    cx = rx + s * vx
+    cy = ry + s * vy
+    return cx * cx + cy * cy
 
 
 #: Event codes of :func:`judge` (index into ``oet_gym.task.core.EVENT_NAMES``).
@@ -189,17 +200,7 @@ def judge(
         for j in range(i + 1, n):
             if not present[j] or not (was_active[i] or was_active[j]):
                 continue
-            rx = (start[i, 1] - start[j, 1]) * cell_um
-            ry = (start[i, 0] - start[j, 0]) * cell_um
-            vx = ((cells[i, 1] - start[i, 1]) - (cells[j, 1] - start[j, 1])) * cell_um
-            vy = ((cells[i, 0] - start[i, 0]) - (cells[j, 0] - start[j, 0])) * cell_um
-            vv = vx * vx + vy * vy
-            s = 0.0
-            if vv > 0.0:
-                s = min(1.0, max(0.0, -(rx * vx + ry * vy) / vv))
-            cx = rx + s * vx
-            cy = ry + s * vy
-            if cx * cx + cy * cy >= limit[i, j] * limit[i, j]:
+            if closest_approach2(start, cells, i, j, cell_um) >= limit[i, j] * limit[i, j]:
                 continue
             fi, fj = type_force[types[i]], type_force[types[j]]
             if was_active[i] and codes[i] == NONE:
