@@ -4,8 +4,9 @@
 goals from the ``random`` pattern. Two workloads: ``masked random`` draws every action
 uniformly from the agent's action mask (beads then often fail and leave, and the episodes
 end early), ``safe random`` draws uniformly among the moves that keep every pair of traps
-apart during the whole move (beads stay, as POGEMA's agents do). Drawing actions is not
-timed; only ``env.step`` and the resets it triggers are. In the same run, POGEMA (16
+apart during the whole move (beads stay, as POGEMA's agents do). The actions are drawn in
+an untimed first pass and replayed (the env is deterministic), so only ``env.step`` and the
+resets it triggers are timed, back to back, as in POGEMA's loop. In the same run, POGEMA (16
 agents, 32 × 32,
 obstacle density 0.2, random actions) when it can be imported — by this interpreter or by
 the one given with ``--pogema-python`` (POGEMA pins gymnasium 0.28 and numpy < 2, so it
@@ -82,22 +83,38 @@ def masked_random_actions(obs: dict, infos: dict, rng: np.random.Generator) -> d
 
 
 def bench_oet(backend: str, steps: int, workload, seed: int = 0) -> dict[str, float]:
-    """Time ``steps`` env steps with actions from ``workload``."""
-    env = oet_gym.parallel_env(backend=backend, bead_counts=(7, 7, 6), max_steps=200)
+    """Time ``steps`` env steps with actions from ``workload``.
+
+    A first, untimed pass draws the actions (and notes where episodes reset); a second
+    pass replays them on a fresh env with the same seed — the env is deterministic, so it
+    goes through the same states — timing ``reset``/``step`` back to back, as POGEMA's
+    loop does with its pre-drawn actions. Drawing actions between timed steps would also
+    charge the env for the policy's effect on the CPU caches.
+    """
+    make = lambda: oet_gym.parallel_env(backend=backend, bead_counts=(7, 7, 6), max_steps=200)  # noqa: E731
+    env = make()
     obs, infos = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
-    elapsed = 0.0
-    agent_steps = 0
+    plan: list[dict[str, int] | None] = []
     for _ in range(steps):
         if not env.agents:
-            t0 = time.perf_counter()
             obs, infos = env.reset()
-            elapsed += time.perf_counter() - t0
+            plan.append(None)
         actions = workload(obs, infos, rng)
-        agent_steps += len(actions)
-        t0 = time.perf_counter()
+        plan.append(actions)
         obs, _, _, _, infos = env.step(actions)
-        elapsed += time.perf_counter() - t0
+    env.close()
+    env = make()
+    env.reset(seed=seed)
+    agent_steps = 0
+    t0 = time.perf_counter()
+    for actions in plan:
+        if actions is None:
+            env.reset()
+        else:
+            env.step(actions)
+            agent_steps += len(actions)
+    elapsed = time.perf_counter() - t0
     env.close()
     return {
         "env_steps_per_s": steps / elapsed,
