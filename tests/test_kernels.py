@@ -31,8 +31,8 @@ def test_observe_goal_channel_equals_project_to_patch(shape):
     cells = np.column_stack([rng.integers(0, h, n), rng.integers(0, w, n)])
     goals = np.column_stack([rng.integers(0, h, n), rng.integers(0, w, n)])
     canvas = np.zeros((1, 3 * h, 3 * w), dtype=np.int32)
-    maps = np.zeros((n, 3, h, w), np.float32)
-    masks = np.zeros((n, 9), np.int8)
+    maps = np.full((n, 3, h, w), 7.0, np.float32)  # the kernel must overwrite everything
+    masks = np.full((n, 9), 7, np.int8)
     deltas = np.array(
         [(0, 0), (-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1)]
     )
@@ -53,3 +53,4 @@ def test_observe_goal_channel_equals_project_to_patch(shape):
     got = np.array([np.argwhere(m[1])[0] for m in maps])
     np.testing.assert_array_equal(got, expected)
     assert (maps[:, 0, h // 2, w // 2] == 1).all() and maps[:, 0].sum() == n
+    assert set(np.unique(maps).tolist()) <= {0.0, 1.0} and set(np.unique(masks).tolist()) <= {0, 1}

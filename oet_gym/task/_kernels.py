@@ -60,7 +60,7 @@ def observe(
     maps: np.ndarray,
     masks: np.ndarray,
 ) -> None:
-    """Fill ``maps`` ``(N, 3, H, W)`` (zeroed) and ``masks`` ``(N, 9)`` for every bead.
+    """Fill ``maps`` ``(N, 3, H, W)`` (every entry written) and ``masks`` ``(N, 9)``.
 
     Channel 0: 1 at the patch centre (H // 2, W // 2). Channel 1: the goal, projected onto
     the patch edge along the line from the centre when it lies outside. Channel 2: occupied
@@ -79,8 +79,9 @@ def observe(
             for c in range(w):
                 v = canvas[t, top + r, left + c]
                 limit = 1 if (own and own_mask[t, r, c]) else 0
-                if v > limit:
-                    maps[i, 2, r, c] = 1.0
+                maps[i, 0, r, c] = 0.0
+                maps[i, 1, r, c] = 0.0
+                maps[i, 2, r, c] = 1.0 if v > limit else 0.0
         maps[i, 0, ch, cw] = 1.0
         dr = goals[i, 0] - cells[i, 0]
         dc = goals[i, 1] - cells[i, 1]

@@ -162,8 +162,8 @@ class OccupancyModel:
         """
         h, w = self.grid_shape
         n = len(cells)
-        maps = np.zeros((n, N_CHANNELS, h, w), dtype=np.float32)
-        masks = np.zeros((n, len(self._deltas)), dtype=np.int8)
+        maps = np.empty((n, N_CHANNELS, h, w), dtype=np.float32)  # the kernel writes it all
+        masks = np.empty((n, len(self._deltas)), dtype=np.int8)
         # Occupied = some footprint or block covers the cell; inside the bead's own footprint
         # its own trap contributes exactly 1, so there it takes a count above 1.
         _kernels.observe(
