@@ -102,3 +102,13 @@ def test_moves_that_keep_the_calibrated_distance_are_safe_in_the_physics():
         m = run_episode(env, make_policy("greedy"), seed=seed)
         assert m.escapes == 0 and m.collisions == 0, m.summary()
         assert m.arrived > 0
+
+
+def test_examples_run():
+    import pathlib
+
+    for path in sorted(pathlib.Path(__file__).parent.parent.joinpath("examples").glob("*.py")):
+        proc = subprocess.run(
+            [sys.executable, str(path)], capture_output=True, text=True, timeout=300
+        )
+        assert proc.returncode == 0, (path, proc.stderr)
