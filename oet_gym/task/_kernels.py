@@ -230,3 +230,35 @@ def judge(
                 codes[i] = ARRIVED_EVENT
                 r += arrival
         rewards[i] = r
+
+
+@numba.njit(cache=True)
+def move(
+    cells: np.ndarray,
+    actions: np.ndarray,
+    status: np.ndarray,
+    types: np.ndarray,
+    reachable: np.ndarray,
+    deltas: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Target cells of one step (step 1 of ``OETTask.step``).
+
+    An active bead's trap moves by its action's delta unless the target is not
+    ``reachable`` for its type (``(T, H + 2, W + 2)``, padded by one cell: outside the grid
+    or against the wall), in which case it holds and is flagged invalid. Beads that are done
+    do not move. Returns ``(target (N, 2), invalid (N,))``.
+    """
+    n = cells.shape[0]
+    target = cells.copy()
+    invalid = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        if status[i] != 0:
+            continue
+        r = cells[i, 0] + deltas[actions[i], 0]
+        c = cells[i, 1] + deltas[actions[i], 1]
+        if reachable[types[i], r + 1, c + 1]:
+            target[i, 0] = r
+            target[i, 1] = c
+        else:
+            invalid[i] = True
+    return target, invalid

@@ -39,7 +39,7 @@ from oet_gym.task.assignment import assign_goals, eq2_cost_kernel
 from oet_gym.task.grid import cell_centres, positions_to_cells, wall_margin_mask
 from oet_gym.task.occupancy import OccupancyModel
 from oet_gym.task.scenario import check_layout, sample_layout
-from oet_gym.task.snapshot import ACTIVE, ARRIVED, COLLIDED, ESCAPED, TaskSnapshot
+from oet_gym.task.snapshot import ACTIVE, ARRIVED, ESCAPED, TaskSnapshot
 
 EVENT_NONE = "none"
 EVENT_ARRIVED = "arrived"
@@ -195,11 +195,14 @@ class OETTask:
         """
         cfg = self.config
         active = self.status == ACTIVE
-        actions = np.where(active, np.asarray(actions, dtype=np.int64), 0)
-        target = self.cells + self._deltas[actions]
-        invalid = active & ~self._reachable[self.types, target[:, 0] + 1, target[:, 1] + 1]
-        if invalid.any():
-            target[invalid] = self.cells[invalid]
+        target, invalid = _kernels.move(
+            self.cells,
+            np.asarray(actions, dtype=np.int64),
+            self.status,
+            self.types,
+            self._reachable,
+            self._deltas,
+        )
         target.setflags(write=False)  # a new array every step, shared with the snapshot
         start_cells = self.cells
         self.cells = target
@@ -280,7 +283,7 @@ class OETTask:
     def _debris(self) -> np.ndarray:
         """``(K, 3)`` free discs: impurities, and beads that float free after failing."""
         assert self.world is not None
-        free = (self.status == ESCAPED) | (self.status == COLLIDED)
+        free = self.status >= ESCAPED  # escaped or collided
         if not len(self.world.debris_radii) and not free.any():
             return self._no_discs
         parts = [
@@ -390,7 +393,7 @@ class OETTask:
         canvas = self.occupancy.canvas(self.cells, self.types, present, discs)
         goals = self.goal_cells[self.assigned]
         maps, masks = self.occupancy.observe(canvas, self.cells, self.types, goals, present)
-        if not (self.status == ACTIVE).all():
+        if self.status.any():  # some bead is no longer ACTIVE (= 0)
             done = self.status != ACTIVE
             masks[done] = 0
             masks[done, 0] = 1
