@@ -13,7 +13,10 @@ the one given with ``--pogema-python`` (POGEMA pins gymnasium 0.28 and numpy < 2
 usually lives in its own virtual environment; ``benchmarks/setup_pogema.sh`` makes one).
 Also the time of one goal assignment for 24 beads (cost matrix included).
 
-    python benchmarks/env_throughput.py [--steps 2000] [--pogema-python /tmp/pogema-venv/bin/python]
+    python benchmarks/env_throughput.py [--steps 2000] [--repeats 3]
+        [--pogema-python /tmp/pogema-venv/bin/python]
+
+Rounds alternate between POGEMA and the OET envs; each row reports its best round.
 """
 
 from __future__ import annotations
@@ -158,32 +161,39 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=2000, help="env steps per measurement")
     parser.add_argument("--pogema-python", default=None, help="interpreter that can import pogema")
     parser.add_argument("--backends", default="kinematic,physics", help="comma-separated backends")
+    parser.add_argument("--repeats", type=int, default=3, help="alternating rounds (best kept)")
     args = parser.parse_args()
     print(
         f"machine: {platform.processor() or platform.machine()}, "
         f"python {platform.python_version()}, "
         f"numpy {np.__version__}"
     )
-    rows = {}
-    ref = bench_pogema(args.steps, args.pogema_python)
-    for backend in args.backends.split(","):
-        for name, workload in (
-            ("safe random", safe_random_actions),
-            ("masked random", masked_random_actions),
+    # Rounds alternate between the envs, and each row keeps its best round: on a shared,
+    # noisy machine the fastest of several runs is the least disturbed one (as timeit).
+    best: dict[str, dict[str, float]] = {}
+
+    def keep(label: str, result: dict[str, float] | None) -> None:
+        if result is not None and (
+            label not in best or result["agent_steps_per_s"] > best[label]["agent_steps_per_s"]
         ):
-            rows[f"{backend}, {name}"] = bench_oet(backend, args.steps, workload)
+            best[label] = result
+
+    workloads = (("safe random", safe_random_actions), ("masked random", masked_random_actions))
+    for _ in range(args.repeats):
+        keep("POGEMA (16 agents, random)", bench_pogema(args.steps, args.pogema_python))
+        for backend in args.backends.split(","):
+            for name, workload in workloads:
+                keep(f"oet {backend}, {name}", bench_oet(backend, args.steps, workload))
+    ref = best.get("POGEMA (16 agents, random)")
+    print(f"best of {args.repeats} alternating rounds of {args.steps} steps")
     print(f"{'env':36s} {'env-steps/s':>12s} {'agent-steps/s':>14s} {'vs POGEMA':>10s}")
-    if ref is not None:
-        print(
-            f"{'POGEMA (16 agents, random)':36s} {ref['env_steps_per_s']:12.0f} "
-            f"{ref['agent_steps_per_s']:14.0f} {1.0:10.2f}"
-        )
-    for label, r in rows.items():
+    for label, r in best.items():
         ratio = r["agent_steps_per_s"] / ref["agent_steps_per_s"] if ref else float("nan")
-        label = f"oet {label}"
+        agents = r.get("mean_agents_per_step")
+        note = f"   (mean {agents:.1f} agents/step)" if agents else ""
         print(
-            f"{label:36s} {r['env_steps_per_s']:12.0f} {r['agent_steps_per_s']:14.0f} {ratio:10.2f}"
-            f"   (mean {r['mean_agents_per_step']:.1f} agents/step)"
+            f"{label:36s} {r['env_steps_per_s']:12.0f} {r['agent_steps_per_s']:14.0f} "
+            f"{ratio:10.2f}{note}"
         )
     print(f"goal assignment, 24 beads, cost matrix included: {bench_assignment():.3f} ms (median)")
 
