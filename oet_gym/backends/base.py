@@ -16,7 +16,7 @@ from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["Backend", "BackendState", "PhysicalEvent"]
+__all__ = ["Backend", "BackendState", "PhysicalEvent", "frozen_state"]
 
 EventKind = Literal["escape", "collision"]
 
@@ -78,6 +78,16 @@ class BackendState:
                 arr = np.array(arr, copy=True)
                 arr.setflags(write=False)
             object.__setattr__(self, name, arr)
+
+
+def frozen_state(**fields: object) -> BackendState:
+    """A :class:`BackendState` from arrays that are owned and read-only already (no checks).
+
+    For a backend's hot path; anything else goes through the normal constructor.
+    """
+    state = object.__new__(BackendState)
+    state.__dict__.update(fields)
+    return state
 
 
 @runtime_checkable

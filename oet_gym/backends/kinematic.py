@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from oet_gym.backends.base import BackendState
+from oet_gym.backends.base import BackendState, frozen_state
 from oet_gym.backends.debris import spawn_impurities
 from oet_gym.config import OETConfig
 
@@ -31,7 +31,8 @@ class KinematicBackend:
         self._on = np.zeros(0, dtype=bool)
         self._types = np.zeros(0, dtype=np.int64)
         self._debris = np.zeros((0, 2))
-        self._debris_r = np.zeros(0)
+        self._debris_r = _frozen(np.zeros(0))
+        self._no_debris = _frozen(np.zeros((0, 2)))
         self._debris_v = np.zeros((0, 2))
         self._time = 0.0
 
@@ -56,7 +57,7 @@ class KinematicBackend:
         imp = spawn_impurities(self.config, bead_positions, self._types, rng)
         self._debris, self._debris_r, self._debris_v = (
             imp.positions.copy(),
-            imp.radii,
+            _frozen(imp.radii.copy()),
             imp.velocities.copy(),
         )
         self._noise(rng)
@@ -117,12 +118,16 @@ class KinematicBackend:
         self._beads = _frozen(beads) if beads.flags.writeable else beads
 
     def _state(self, events: tuple) -> BackendState:
-        return BackendState(  # owned read-only arrays are shared, the rest copied
+        if len(self._debris):  # impurities move in place: hand over copies
+            debris = _frozen(self._debris.copy())
+        else:
+            debris = self._no_debris
+        return frozen_state(
             bead_positions=self._beads,
             trap_positions=self._traps,
             trapped=self._on,
             trap_on=self._on,
-            debris_positions=self._debris,
+            debris_positions=debris,
             debris_radii=self._debris_r,
             time_s=self._time,
             events=events,

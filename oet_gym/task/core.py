@@ -112,6 +112,7 @@ class OETTask:
         self._no_discs = np.zeros((0, 3))
         self._nowhere = np.zeros(self.n, dtype=bool)
         self._limit = self.safe_distances[self.types][:, self.types]
+        self._type_names = config.type_names
         self._safe_cells = self.safe_distances / config.cell_um
         self._obstacle_cells = np.asarray(config.obstacle_cells, dtype=np.int64).reshape(-1, 2)
         self._obstacle_cells.setflags(write=False)
@@ -362,7 +363,7 @@ class OETTask:
             step=self.step_index,
             grid_shape=cfg.grid_shape,
             cell_um=cfg.cell_um,
-            type_names=cfg.type_names,
+            type_names=self._type_names,
             agent_ids=self.agent_ids,
             agent_types=self.types,
             cells=self.cells,
