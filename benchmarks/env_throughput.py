@@ -171,11 +171,13 @@ def main() -> None:
     # Rounds alternate between the envs, and each row keeps its best round: on a shared,
     # noisy machine the fastest of several runs is the least disturbed one (as timeit).
     best: dict[str, dict[str, float]] = {}
+    rounds: dict[str, list[float]] = {}
 
     def keep(label: str, result: dict[str, float] | None) -> None:
-        if result is not None and (
-            label not in best or result["agent_steps_per_s"] > best[label]["agent_steps_per_s"]
-        ):
+        if result is None:
+            return
+        rounds.setdefault(label, []).append(result["agent_steps_per_s"])
+        if label not in best or result["agent_steps_per_s"] > best[label]["agent_steps_per_s"]:
             best[label] = result
 
     workloads = (("safe random", safe_random_actions), ("masked random", masked_random_actions))
@@ -186,14 +188,23 @@ def main() -> None:
                 keep(f"oet {backend}, {name}", bench_oet(backend, args.steps, workload))
     ref = best.get("POGEMA (16 agents, random)")
     print(f"best of {args.repeats} alternating rounds of {args.steps} steps")
-    print(f"{'env':36s} {'env-steps/s':>12s} {'agent-steps/s':>14s} {'vs POGEMA':>10s}")
+    print(
+        f"{'env':36s} {'env-steps/s':>12s} {'agent-steps/s':>14s} {'vs POGEMA':>10s} "
+        f"{'per-round ratios, median':>25s}"
+    )
+    pogema_rounds = rounds.get("POGEMA (16 agents, random)")
     for label, r in best.items():
         ratio = r["agent_steps_per_s"] / ref["agent_steps_per_s"] if ref else float("nan")
+        paired = (
+            np.median(np.array(rounds[label]) / np.array(pogema_rounds))
+            if pogema_rounds
+            else float("nan")
+        )
         agents = r.get("mean_agents_per_step")
         note = f"   (mean {agents:.1f} agents/step)" if agents else ""
         print(
             f"{label:36s} {r['env_steps_per_s']:12.0f} {r['agent_steps_per_s']:14.0f} "
-            f"{ratio:10.2f}{note}"
+            f"{ratio:10.2f} {paired:25.2f}{note}"
         )
     print(f"goal assignment, 24 beads, cost matrix included: {bench_assignment():.3f} ms (median)")
 
