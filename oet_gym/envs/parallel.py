@@ -28,9 +28,9 @@ class OETParallelEnv(ParallelEnv):
     period (0.5 s) every bead's ring moves by at most one cell, dragging its bead. Beads
     must reach goals of their type (assigned within each type by periodic Kuhn–Munkres
     matching) without two rings coming closer than the interaction-safe distance of their
-    pair of types, in which case a bead escapes its trap. This is the task of Zhang et al.,
-    "IHVIN-GAT-based path planning for parallel and independent manipulation of
-    heterogeneous microtargets via OETs" (Sec. II–III).
+    pair of types, in which case a bead escapes its trap. This is the task of the paper
+    "IHVIN-GAT-Based Path Planning for Parallel and Independent Manipulation of
+    Heterogeneous Microtargets via OETs in Unstructured Environments" (Sec. II–III).
 
     ## Agents
     One per bead, ``f"{type_name}_{j}"`` (``ps10_0`` … ``ps20_5``), fixed per episode in
