@@ -13,14 +13,18 @@ Order of one step:
    come closer than their safe distance at any moment of the move (the one predicate,
    :func:`oet_gym.safe_distance.conflict_pairs` with the move's end points; crossings of
    diagonal moves included) fail every active member, the weaker bead (smaller trap
-   force; ties both) by ``"escape"``,
-   the stronger by ``"collision"``; a trap on an obstacle cell or an impurity's inflated disc
-   fails by ``"collision"``; failed beads' traps are switched off;
+   force; ties both) by ``"escape"``, the stronger by ``"collision"``; a trap on an
+   obstacle cell or an impurity's inflated disc fails by ``"collision"``; failed beads'
+   traps are switched off;
 4. arrivals: an active bead whose trap is on its assigned goal cell and whose bead is within
    ``arrival_tolerance_um`` of the goal arrives; it stays there as a fixed obstacle and its
    goal is taken;
 5. every ``assignment_period`` steps, goals are re-assigned within each type;
 6. rewards, observations and the snapshot.
+
+Steps 1, 3–4 and the rewards run in compiled loops (:mod:`oet_gym.task._kernels`: ``move``
+and ``judge``), checked against the readable definitions and hand-worked worlds in the
+tests.
 """
 
 from __future__ import annotations
