@@ -9,7 +9,9 @@ import numpy as np
 from gymnasium import spaces
 
 from oet_gym.actions import N_ACTIONS
-from oet_gym.config import OETConfig
+from oet_gym.backends import make_backend
+from oet_gym.config import OETConfig, make_config
+from oet_gym.task.core import OETTask
 from oet_gym.task.occupancy import N_CHANNELS
 from oet_gym.task.snapshot import TaskSnapshot
 
@@ -32,6 +34,22 @@ def observation_dict_space(config: OETConfig) -> spaces.Dict:
 _FAST_INT = (int, np.int64, np.int32)
 #: Render modes of every env adapter.
 RENDER_MODES = ("rgb_array", "ansi")
+
+
+def build_task(
+    config: OETConfig | dict[str, Any] | None, render_mode: str | None, overrides: dict[str, Any]
+) -> tuple[OETConfig, OETTask]:
+    """The validated config and the task (over its backend) that every env adapter wraps.
+
+    Raises:
+        ValueError: for an invalid config or render mode.
+    """
+    cfg = make_config(config, **overrides)
+    if render_mode is not None and render_mode not in RENDER_MODES:
+        raise ValueError(
+            f"render_mode={render_mode!r} is invalid: allowed {list(RENDER_MODES)} or None"
+        )
+    return cfg, OETTask(cfg, make_backend(cfg))
 
 
 def check_action(action: Any, who: str) -> int:

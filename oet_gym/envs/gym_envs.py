@@ -9,10 +9,15 @@ import numpy as np
 from gymnasium import spaces
 
 from oet_gym.actions import N_ACTIONS
-from oet_gym.backends import make_backend
-from oet_gym.config import OETConfig, make_config
-from oet_gym.envs.common import RENDER_MODES, check_action, observation_dict_space, render_frame
-from oet_gym.task import ACTIVE, OETTask, TaskStep
+from oet_gym.config import OETConfig
+from oet_gym.envs.common import (
+    RENDER_MODES,
+    build_task,
+    check_action,
+    observation_dict_space,
+    render_frame,
+)
+from oet_gym.task import ACTIVE, TaskStep
 from oet_gym.task.occupancy import N_CHANNELS
 
 __all__ = ["OETEnv", "OETSingleEnv"]
@@ -31,15 +36,9 @@ class _TaskEnv(gym.Env):
         render_mode: str | None,
         overrides: dict[str, Any],
     ) -> None:
-        self.config = make_config(config, **overrides)
-        if render_mode is not None and render_mode not in RENDER_MODES:
-            raise ValueError(
-                f"render_mode={render_mode!r} is invalid: "
-                f"allowed {_METADATA['render_modes']} or None"
-            )
+        self.config, self.task = build_task(config, render_mode, overrides)
+        self.backend = self.task.backend
         self.render_mode = render_mode
-        self.backend = make_backend(self.config)
-        self.task = OETTask(self.config, self.backend)
         self._last: TaskStep | None = None
         self._done = True
 

@@ -10,10 +10,14 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from oet_gym.actions import N_ACTIONS
-from oet_gym.backends import make_backend
-from oet_gym.config import OETConfig, make_config
-from oet_gym.envs.common import RENDER_MODES, check_action, observation_dict_space, render_frame
-from oet_gym.task import ACTIVE, OETTask, TaskStep
+from oet_gym.config import OETConfig
+from oet_gym.envs.common import (
+    build_task,
+    check_action,
+    observation_dict_space,
+    render_frame,
+)
+from oet_gym.task import ACTIVE, TaskStep
 from oet_gym.types import AgentID
 
 __all__ = ["OETParallelEnv", "parallel_env"]
@@ -86,15 +90,9 @@ class OETParallelEnv(ParallelEnv):
         **overrides: Any,
     ) -> None:
         """Build the env from a config and/or keyword overrides (see the class docstring)."""
-        self.config = make_config(config, **overrides)
-        if render_mode is not None and render_mode not in RENDER_MODES:
-            raise ValueError(
-                f"render_mode={render_mode!r} is invalid: "
-                f"allowed {self.metadata['render_modes']} or None"
-            )
+        self.config, self.task = build_task(config, render_mode, overrides)
+        self.backend = self.task.backend
         self.render_mode = render_mode
-        self.backend = make_backend(self.config)
-        self.task = OETTask(self.config, self.backend)
         self.possible_agents: list[AgentID] = list(self.config.agent_ids)
         self.agents: list[AgentID] = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
