@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -11,6 +11,9 @@ import numpy as np
 
 from oet_agents.policy import Policy
 from oet_gym.task.snapshot import ARRIVED, COLLIDED, ESCAPED, TaskSnapshot
+
+#: ``on_decision(observations, infos, actions)`` hook of :func:`run_episode`.
+DecisionHook = Callable[[Mapping[str, Any], Mapping[str, Any], Mapping[str, int]], None]
 
 
 @dataclass
@@ -29,6 +32,7 @@ class EpisodeMetrics:
         sum_of_costs: Sum over beads of their trap path length in cells.
         decision_time_ms: Median and 95th percentile of the policy's time per step.
         path_lengths: Per bead path length in cells.
+        decision_times_ms: The policy's time for every step, in step order.
     """
 
     seed: int | None
@@ -42,6 +46,7 @@ class EpisodeMetrics:
     sum_of_costs: float
     decision_time_ms: dict[str, float]
     path_lengths: list[float] = field(default_factory=list)
+    decision_times_ms: list[float] = field(default_factory=list, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly dict."""
@@ -63,6 +68,8 @@ def run_episode(
     policy: Policy,
     seed: int | None = None,
     on_step: Callable[[TaskSnapshot], None] | None = None,
+    *,
+    on_decision: DecisionHook | None = None,
 ) -> EpisodeMetrics:
     """Run ``policy`` on a PettingZoo parallel ``env`` until no agent is left.
 
@@ -71,6 +78,9 @@ def run_episode(
         policy: Any :class:`~oet_agents.policy.Policy`.
         seed: Reset seed for the env and the policy.
         on_step: Called with the snapshot after reset and after every step (recording).
+        on_decision: Called as ``on_decision(observations, infos, actions)`` after every
+            ``policy.act`` and before the step, outside the timed region (evaluation uses it
+            to ask an expert for its actions on the same inputs).
     """
     observations, infos = env.reset(seed=seed)
     policy.reset(seed=seed)
@@ -85,6 +95,8 @@ def run_episode(
         t0 = time.perf_counter()
         actions = policy.act(observations, infos)
         times.append((time.perf_counter() - t0) * 1e3)
+        if on_decision is not None:
+            on_decision(observations, infos, actions)
         before = snap.cells.copy()
         observations, _, _, _, infos = env.step(actions)
         steps += 1
@@ -114,4 +126,5 @@ def run_episode(
             "p95": float(np.percentile(times, 95)) if times else 0.0,
         },
         path_lengths=[float(v) for v in lengths],
+        decision_times_ms=times,
     )
