@@ -5,15 +5,18 @@
 """
 
 from oet_agents.baselines import GreedyPolicy, RandomPolicy
+from oet_agents.evaluation import EvaluationResult, evaluate
 from oet_agents.metrics import EpisodeMetrics, run_episode
 from oet_agents.policy import BasePolicy, Policy, make_policy, register_policy
 
 __all__ = [
     "BasePolicy",
     "EpisodeMetrics",
+    "EvaluationResult",
     "GreedyPolicy",
     "Policy",
     "RandomPolicy",
+    "evaluate",
     "make_policy",
     "register_policy",
     "run_episode",
