@@ -1,7 +1,7 @@
 """The ``oet`` command line.
 
-``oet demo`` and ``oet calibrate``; more subcommands come with the planner, dataset and
-training issues.
+``oet demo``, ``oet calibrate`` and ``oet eval``; more subcommands come with the planner,
+dataset and training issues.
 """
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -46,6 +47,142 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _int_list(text: str, *, lo: int = 0) -> tuple[int, ...]:
+    try:
+        values = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a comma-separated list of integers (e.g. 1,2,3)"
+        ) from None
+    if any(v < lo for v in values):
+        raise argparse.ArgumentTypeError(f"{text!r}: every value must be >= {lo}")
+    return values
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} is invalid: must be >= 1")
+    return value
+
+
+def _grid(text: str) -> tuple[int, int]:
+    values = _int_list(text, lo=1)
+    if len(values) != 2:
+        raise argparse.ArgumentTypeError(f"{text!r} is not ROWS,COLS (e.g. 32,32)")
+    return (values[0], values[1])
+
+
+#: Config fields set by ``oet eval`` options, for naming the option in config errors.
+_EVAL_OPTIONS = {
+    "bead_counts": "--beads",
+    "bead_types": "--beads",
+    "grid_shape": "--grid",
+    "max_steps": "--max-steps",
+    "backend": "--backend",
+    "pattern": "--pattern",
+}
+
+
+def _eval(args: argparse.Namespace) -> int:
+    import oet_gym
+    from oet_agents import evaluate, make_policy
+
+    parser: argparse.ArgumentParser = args.parser
+    config: dict[str, Any] = {}
+    for key, value in (
+        ("bead_counts", args.beads),
+        ("grid_shape", args.grid),
+        ("max_steps", args.max_steps),
+        ("backend", args.backend),
+        ("pattern", args.pattern),
+    ):
+        if value is not None:
+            config[key] = value
+    try:
+        oet_gym.make_config(**config)
+    except ValueError as exc:
+        field = next((k for k in _EVAL_OPTIONS if str(exc).startswith(k)), None)
+        where = f"argument {_EVAL_OPTIONS[field]}: " if field else ""
+        parser.error(f"{where}{exc}")
+    for option, name in (("--policy", args.policy), ("--expert", args.expert)):
+        if name is not None:
+            try:
+                make_policy(name)
+            except ValueError as exc:
+                parser.error(f"argument {option}: {exc}")
+    result = evaluate(
+        args.policy,
+        config,
+        episodes=args.episodes,
+        seeds=list(args.seeds) if args.seeds is not None else None,
+        expert=args.expert,
+        workers=args.workers,
+        progress=not args.quiet,
+    )
+    print(result.table(per_episode=args.per_episode))
+    if args.out:
+        print(f"wrote {result.to_json(args.out)}")
+    return 0
+
+
+def _add_eval(sub: argparse._SubParsersAction) -> None:
+    ev = sub.add_parser(
+        "eval",
+        help="evaluate a policy over seeded episodes (SR, PI, AR, makespan, ...)",
+        description="Evaluate a policy over seeded episodes and print the paper's metrics "
+        "(success rate, path increase, accuracy rate) with makespan, sum of costs, "
+        "escapes, collisions and decision time; write every episode to JSON. PI and AR need "
+        "an expert: the intended use is `--expert cbs` once the planners are registered. "
+        "See docs/evaluation.md.",
+    )
+    ev.add_argument("--policy", required=True, help="policy to evaluate (e.g. greedy, random)")
+    ev.add_argument(
+        "--expert",
+        default=None,
+        help="reference policy for PI and AR, e.g. cbs (default: none; PI and AR not computed)",
+    )
+    seeds = ev.add_mutually_exclusive_group()
+    seeds.add_argument(
+        "--episodes", type=_positive_int, default=None, help="run seeds 0..N-1 (default: 10)"
+    )
+    seeds.add_argument(
+        "--seeds", type=_int_list, default=None, help="explicit seeds, comma-separated: 1,2,3"
+    )
+    ev.add_argument(
+        "--workers", type=_positive_int, default=1, help="worker processes (default: 1)"
+    )
+    ev.add_argument(
+        "--beads",
+        type=_int_list,
+        default=None,
+        metavar="COUNTS",
+        help="beads per type, comma-separated, e.g. 6,6,6 (default: the config's)",
+    )
+    ev.add_argument(
+        "--backend",
+        default=None,
+        choices=["kinematic", "physics"],
+        help="world model (default: the config's, physics)",
+    )
+    ev.add_argument("--pattern", default=None, help="goal pattern (default: random)")
+    ev.add_argument(
+        "--grid", type=_grid, default=None, metavar="ROWS,COLS", help="grid (default: 32,32)"
+    )
+    ev.add_argument("--max-steps", type=_positive_int, default=None, help="step limit")
+    ev.add_argument(
+        "--out",
+        default="oet-out/eval.json",
+        help="JSON file for the results (default: oet-out/eval.json; '' to skip)",
+    )
+    ev.add_argument("--per-episode", action="store_true", help="also print one row per episode")
+    ev.add_argument("--quiet", action="store_true", help="no progress bar")
+    ev.set_defaults(func=_eval, parser=ev)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``oet``."""
     parser = argparse.ArgumentParser(
@@ -77,6 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
         add_help=False,
     )
     cal.add_argument("rest", nargs=argparse.REMAINDER)
+    _add_eval(sub)
     return parser
 
 
