@@ -1,0 +1,301 @@
+"""The low level: space-time A* (and its focal variant) for one agent.
+
+The search runs over states (cell, t). What is forbidden comes as *layers*: ``vertex[t]``
+the cells the agent may not occupy at time ``t``, ``edge[t]`` the moves ``u → v`` (encoded
+``u * n_cells + v``) it may not make from ``t`` to ``t + 1``; the last layer holds for every
+later time too. CBS gives layers built from its constraints (with an empty last layer);
+prioritized planning gives reservations of the agents planned before (whose last layer is
+where they rest for good). A conflict-avoidance table (CAT, same layering, counts per cell)
+breaks ties towards paths with fewer conflicts with the other agents' current paths; the
+focal variant (``w > 1``, ECBS) expands, among the nodes with ``f ≤ w · f_min``, the one
+with the fewest such conflicts.
+
+Beyond the last layer nothing depends on time, so states later than that collapse onto
+it: the search space is finite and an unreachable goal ends the search.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from oet_gym.actions import ACTION_DELTAS
+
+__all__ = ["GridGraph", "Layers", "SearchTimeout", "SingleResult", "search"]
+
+_CHECK_EVERY = 512
+
+
+class SearchTimeout(Exception):
+    """The solver's monotonic-clock deadline passed during a search."""
+
+
+class GridGraph:
+    """The moves of one agent kind on a static grid, and distances to goals.
+
+    A move ``u → v`` exists when ``v`` is inside the grid and free (the env's rule: a trap
+    may not be put on a blocked cell); moves out of a blocked cell are allowed (a start
+    that debris drifted onto). Waits are added by the search.
+    """
+
+    def __init__(self, free: np.ndarray, connectivity: int, diagonal_cost: float) -> None:
+        """Build the move lists of a ``(H, W)`` free mask."""
+        self.shape = (int(free.shape[0]), int(free.shape[1]))
+        h, w = self.shape
+        self.n_cells = h * w
+        self.free_flat = free.reshape(-1).copy()
+        actions = range(1, 5) if connectivity == 4 else range(1, 9)
+        rows, cols, costs = [], [], []
+        succ: list[list[tuple[int, float]]] = [[] for _ in range(self.n_cells)]
+        for a in actions:
+            dr, dc = (int(v) for v in ACTION_DELTAS[a])
+            cost = diagonal_cost if dr and dc else 1.0
+            for r in range(h):
+                rn = r + dr
+                if not 0 <= rn < h:
+                    continue
+                for c in range(w):
+                    cn = c + dc
+                    if 0 <= cn < w and free[rn, cn]:
+                        u, v = r * w + c, rn * w + cn
+                        succ[u].append((v, cost))
+                        rows.append(u)
+                        cols.append(v)
+                        costs.append(cost)
+        self.succ: list[tuple[tuple[int, float], ...]] = [tuple(s) for s in succ]
+        # reversed graph: distances *to* a goal are distances *from* it on the transpose
+        self._reverse = csr_matrix((costs, (cols, rows)), shape=(self.n_cells, self.n_cells))
+        self._dist: dict[int, list[float]] = {}
+        self._with_wait: dict[float, list[tuple[tuple[int, float], ...]]] = {}
+
+    def with_wait(self, wait_cost: float) -> list[tuple[tuple[int, float], ...]]:
+        """Per cell the wait (first) and the moves, as ``(next cell, cost)``."""
+        cached = self._with_wait.get(wait_cost)
+        if cached is None:
+            cached = [((u, wait_cost), *s) for u, s in enumerate(self.succ)]
+            self._with_wait[wait_cost] = cached
+        return cached
+
+    def distances_to(self, goal: int) -> list[float]:
+        """Cost of the cheapest static path from every cell to ``goal`` (inf if none)."""
+        d = self._dist.get(goal)
+        if d is None:
+            d = dijkstra(self._reverse, directed=True, indices=goal).tolist()
+            self._dist[goal] = d
+        return d
+
+    def prefetch(self, goals: list[int]) -> None:
+        """Compute the distance maps of several goals in one call."""
+        todo = sorted({g for g in goals if g not in self._dist})
+        if todo:
+            table = dijkstra(self._reverse, directed=True, indices=todo)
+            for g, row in zip(todo, table, strict=True):
+                self._dist[g] = row.tolist()
+
+
+@dataclass
+class Layers:
+    """Time-layered sets of forbidden cells and moves (see the module docstring).
+
+    Attributes:
+        vertex: ``vertex[t]``: cells forbidden at time ``t``; the last holds for ever after.
+        edge: ``edge[t]``: moves ``u * n_cells + v`` forbidden from ``t`` to ``t + 1``; the
+            last holds for ever after.
+    """
+
+    vertex: list[set[int]]
+    edge: list[set[int]]
+
+    @staticmethod
+    def empty() -> Layers:
+        """No constraint at all."""
+        return Layers([set()], [set()])
+
+    @property
+    def horizon(self) -> int:
+        """Index of the permanent (last) layer."""
+        return max(len(self.vertex), len(self.edge)) - 1
+
+    def goal_last(self, goal: int, n_cells: int) -> int:
+        """Latest time before the permanent layer at which resting on ``goal`` is forbidden.
+
+        Returns -1 if never; a large number if the permanent layer forbids it.
+        """
+        wait = goal * n_cells + goal
+        last = -1
+        nv, ne = len(self.vertex), len(self.edge)
+        if goal in self.vertex[-1] or wait in self.edge[-1]:
+            return 1 << 60
+        for t in range(nv - 2, -1, -1):
+            if goal in self.vertex[t]:
+                last = t
+                break
+        for t in range(ne - 2, last, -1):
+            if wait in self.edge[t]:
+                last = t
+                break
+        return last
+
+
+@dataclass
+class SingleResult:
+    """A path found by :func:`search`.
+
+    Attributes:
+        cells: Cell index per time step, from the start to the arrival.
+        cost: Cost of the path (moves plus waits before the arrival).
+        lower_bound: f_min when the search stopped (≤ the optimal cost).
+        conflicts: CAT conflicts along the path.
+        expanded: Nodes expanded.
+    """
+
+    cells: list[int]
+    cost: float
+    lower_bound: float
+    conflicts: int
+    expanded: int
+
+
+def search(  # noqa: C901 - the hot loop, kept in one function for speed
+    graph: GridGraph,
+    start: int,
+    goal: int,
+    layers: Layers,
+    *,
+    wait_cost: float,
+    terminal_goal: bool,
+    cat: list[list[int]] | None = None,
+    w: float = 1.0,
+    deadline: float = math.inf,
+    node_limit: int = 1_000_000,
+) -> SingleResult | None:
+    """Space-time A* (``w == 1``) or focal search (``w > 1``) from ``start`` to ``goal``.
+
+    Optimal for the cost model when ``w == 1`` (ties broken by fewer CAT conflicts, then
+    deeper nodes); cost within ``w`` of optimal otherwise.
+
+    Returns:
+        The path, or None if no path exists under the layers (or ``node_limit`` was hit).
+
+    Raises:
+        SearchTimeout: when ``time.monotonic()`` passes ``deadline``.
+    """
+    nc = graph.n_cells
+    hv = graph.distances_to(goal)
+    if hv[start] == math.inf:
+        return None
+    vertex, edge = layers.vertex, layers.edge
+    pv, pe = len(vertex) - 1, len(edge) - 1
+    goal_last = layers.goal_last(goal, nc)
+    if goal_last >= 1 << 60:
+        return None
+    use_edge = any(edge)
+    use_vertex = any(vertex)
+    pc = len(cat) - 1 if cat else -1
+    collapse = max(pv, pe, pc, goal_last + 1, 0)
+    succ = graph.with_wait(wait_cost)
+    goal_block = goal_last if terminal_goal else -1
+    inf = math.inf
+    # nodes: (cell, t, g, conflicts, parent)
+    nodes: list[tuple[int, int, float, int, int]] = [(start, 0, 0.0, 0, -1)]
+    best: dict[int, tuple[float, int]] = {start: (0.0, 0)}  # key t * nc + cell (t collapsed)
+    h0 = hv[start]
+    focal = w > 1.0
+    expanded = 0
+    push, pop = heapq.heappush, heapq.heappop
+    # plain A*: heap of (f, conflicts, -t, id); focal: (conflicts, f, -t, id) plus the heap
+    # of every open f (for f_min) and the heap of nodes above the focal bound
+    heap: list[tuple[float, float, int, int]] = [(0, h0, 0, 0) if focal else (h0, 0, 0, 0)]
+    fheap: list[tuple[float, int]] = [(h0, 0)]
+    wait_heap: list[tuple[float, int]] = []
+    closed = [False]
+    f_min = h0
+    bound = w * f_min + 1e-9
+    while True:
+        if focal:
+            while fheap and closed[fheap[0][1]]:
+                pop(fheap)
+            if not fheap:
+                break  # nothing open
+            if fheap[0][0] > f_min:
+                f_min = fheap[0][0]
+                bound = w * f_min + 1e-9
+                while wait_heap and wait_heap[0][0] <= bound:
+                    f, k = pop(wait_heap)
+                    if not closed[k]:
+                        nd = nodes[k]
+                        push(heap, (nd[3], f, -nd[1], k))
+            if not heap:
+                break
+            _, f, _, node = pop(heap)
+            if closed[node]:
+                continue
+            closed[node] = True
+        else:
+            if not heap:
+                break
+            f, _, _, node = pop(heap)
+        cell, t, g, c0, _ = nodes[node]
+        if cell == goal and t > goal_last:
+            cells = []
+            k = node
+            while k >= 0:
+                nd = nodes[k]
+                cells.append(nd[0])
+                k = nd[4]
+            cells.reverse()
+            lb = f_min if focal else f
+            return SingleResult(cells, g, min(lb, g), c0, expanded)
+        bg = best.get((t if t < collapse else collapse) * nc + cell)
+        if bg is not None and (bg[0] < g - 1e-9 or (bg[0] <= g + 1e-9 and bg[1] < c0)):
+            continue  # a better copy of this state was expanded
+        expanded += 1
+        if expanded % _CHECK_EVERY == 0:
+            if time.monotonic() > deadline:
+                raise SearchTimeout
+            if expanded > node_limit:
+                return None
+        t1 = t + 1
+        kbase = (t1 if t1 < collapse else collapse) * nc
+        vlay = vertex[t1 if t1 < pv else pv] if use_vertex else None
+        elay = edge[t if t < pe else pe] if use_edge else None
+        clay = cat[t1 if t1 < pc else pc] if cat else None
+        base = cell * nc
+        for v, cost in succ[cell]:
+            if vlay is not None and v in vlay:
+                continue
+            if elay is not None and base + v in elay:
+                continue
+            if v == goal and t1 <= goal_block:
+                continue
+            hv1 = hv[v]
+            if hv1 == inf:
+                continue
+            g1 = g + cost
+            c1 = c0 + clay[v] if clay is not None else c0
+            k1 = kbase + v
+            prev = best.get(k1)
+            if prev is not None and (
+                prev[0] < g1 - 1e-9 or (prev[0] <= g1 + 1e-9 and prev[1] <= c1)
+            ):
+                continue
+            best[k1] = (g1, c1)
+            idx = len(nodes)
+            nodes.append((v, t1, g1, c1, node))
+            f1 = g1 + hv1
+            if focal:
+                closed.append(False)
+                push(fheap, (f1, idx))
+                if f1 <= bound:
+                    push(heap, (c1, f1, -t1, idx))
+                else:
+                    push(wait_heap, (f1, idx))
+            else:
+                push(heap, (f1, c1, -t1, idx))
+    return None
