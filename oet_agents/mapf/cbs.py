@@ -29,22 +29,32 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from oet_agents.mapf._kernel import warm_up
 from oet_agents.mapf.geometry import (
     VERTEX,
     cat_layers,
     conflicting_moves,
     find_conflicts,
+    mid_step_moves,
     pad_positions,
     region,
 )
-from oet_agents.mapf.lowlevel import GridGraph, Layers, SearchTimeout, SingleResult, search
+from oet_agents.mapf.lowlevel import (
+    GridGraph,
+    Layers,
+    SearchTimeout,
+    SingleResult,
+    move_key,
+    search,
+)
 from oet_agents.mapf.plan import Plan, PlanResult
 from oet_agents.mapf.problem import MAPFProblem
+from oet_gym.actions import delta_to_action
 
 __all__ = ["SolverContext", "solve_cbs", "solve_ecbs"]
 
-# A constraint: (time, is_edge, frozenset of cells or encoded moves).
-Constraint = tuple[int, bool, frozenset[int]]
+# A constraint: (time, is_edge, frozenset of cells or encoded moves, from time on for good).
+Constraint = tuple[int, bool, frozenset[int], bool]
 # A child of a split: (agent, its constraints, its new path or None).
 _Child = tuple[int, tuple[Constraint, ...], "SingleResult | None"]
 
@@ -53,7 +63,8 @@ class SolverContext:
     """Per-problem data the solvers share: graphs per agent kind, start and goal indices."""
 
     def __init__(self, problem: MAPFProblem) -> None:
-        """Precompute the graphs and the goal distance maps."""
+        """Precompute the graphs and the goal distance maps (and compile the kernel)."""
+        warm_up()
         self.problem = problem
         h, w = problem.grid_shape
         self.shape = (h, w)
@@ -93,7 +104,12 @@ class SolverContext:
         ``reservations`` (prioritized planning) are hard; the CAT from ``others`` is soft.
         """
         problem = self.problem
-        layers = reservations if reservations is not None else layers_of(constraints)
+        graph = self.graph(i)
+        layers = (
+            reservations
+            if reservations is not None
+            else layers_of(constraints, self.n_cells, graph.n_actions)
+        )
         cat = None
         known = [j for j in others if pos[j] is not None]
         if known:
@@ -104,7 +120,7 @@ class SolverContext:
                 self.shape,
             )
         res = search(
-            self.graph(i),
+            graph,
             self.starts[i],
             self.goals[i],
             layers,
@@ -119,16 +135,20 @@ class SolverContext:
         return res
 
 
-def layers_of(constraints: tuple[Constraint, ...]) -> Layers:
+def layers_of(constraints: tuple[Constraint, ...], n_cells: int, n_actions: int) -> Layers:
     """The layers of a tuple of CBS constraints (plus an empty permanent layer)."""
     if not constraints:
-        return Layers.empty()
-    horizon = max(c[0] for c in constraints) + 1
-    vertex: list[set[int]] = [set() for _ in range(horizon + 1)]
-    edge: list[set[int]] = [set() for _ in range(horizon + 1)]
-    for t, is_edge, items in constraints:
-        (edge if is_edge else vertex)[t].update(items)
-    return Layers(vertex, edge)
+        return Layers.empty(n_cells)
+    vertex: dict[int, set[int]] = {}
+    edge: dict[int, set[int]] = {}
+    vertex_on: dict[int, set[int]] = {}
+    edge_on: dict[int, set[int]] = {}
+    for t, is_edge, items, forever in constraints:
+        if forever:
+            (edge_on if is_edge else vertex_on).setdefault(t, set()).update(items)
+        else:
+            (edge if is_edge else vertex).setdefault(t, set()).update(items)
+    return Layers.from_sets(vertex, edge, n_cells, n_actions, vertex_on, edge_on)  # type: ignore[arg-type]
 
 
 @dataclass
@@ -222,28 +242,53 @@ class _ConflictSearch:
 
     def _constraints(
         self, node: _Node, i: int, j: int, t: int, kind: int
-    ) -> tuple[tuple[int, Constraint], tuple[int, Constraint]]:
-        """The two children's constraints for a conflict of ``i`` and ``j``."""
+    ) -> tuple[tuple[int, tuple[Constraint, ...]], tuple[int, tuple[Constraint, ...]]]:
+        """The two children's constraints for a conflict of ``i`` and ``j``.
+
+        Target reasoning (terminal goals): when one of the two already rests at its goal,
+        one child makes it arrive later and the other keeps the moving agent away from
+        that goal from then on, for good (Li et al., "New techniques for pairwise
+        symmetry breaking in multi-agent path finding", ICAPS 2020, for point agents).
+        """
         ctx = self.ctx
-        radius = float(self.problem.radius[i, j])
+        problem = self.problem
+        radius = float(problem.radius[i, j])
         pi, pj = node.paths[i], node.paths[j]
+        if problem.terminal_goals:
+            for mover, target in ((i, j), (j, i)):
+                path = node.paths[target]
+                if t >= len(path) - 1 and len(node.paths[mover]) - 1 > 0:
+                    goal = path[-1]
+                    away = (t, False, frozenset(region(goal, radius, ctx.shape)), True)
+                    late = (t, False, frozenset((goal,)), False)
+                    passing = frozenset(
+                        mid_step_moves(goal, goal, radius, ctx.shape, problem.connectivity)
+                    )
+                    if passing:
+                        return (mover, (away, (t, True, passing, True))), (target, (late,))
+                    return (mover, (away,)), (target, (late,))
         if kind == VERTEX:
             a = pi[min(t, len(pi) - 1)]
-            return (i, (t, False, frozenset((a,)))), (
+            return (i, ((t, False, frozenset((a,)), False),)), (
                 j,
-                (t, False, frozenset(region(a, radius, ctx.shape))),
+                ((t, False, frozenset(region(a, radius, ctx.shape)), False),),
             )
         ui, vi = pi[min(t, len(pi) - 1)], pi[min(t + 1, len(pi) - 1)]
         uj, vj = pj[min(t, len(pj) - 1)], pj[min(t + 1, len(pj) - 1)]
-        nc = ctx.n_cells
-        moves_j = conflicting_moves(ui, vi, radius, ctx.shape, self.problem.connectivity)
-        moves_j.add(uj * nc + vj)
-        return (i, (t, True, frozenset((ui * nc + vi,)))), (j, (t, True, frozenset(moves_j)))
+        w = ctx.shape[1]
+        ai = delta_to_action(vi // w - ui // w, vi % w - ui % w)
+        aj = delta_to_action(vj // w - uj // w, vj % w - uj % w)
+        moves_j = conflicting_moves(ui, vi, radius, ctx.shape, problem.connectivity)
+        moves_j.add(move_key(uj, aj))
+        return (i, ((t, True, frozenset((move_key(ui, ai),)), False),)), (
+            j,
+            ((t, True, frozenset(moves_j), False),),
+        )
 
     def _replan(
-        self, node: _Node, agent: int, constraint: Constraint
+        self, node: _Node, agent: int, added: tuple[Constraint, ...]
     ) -> tuple[tuple[Constraint, ...], SingleResult | None]:
-        cons = (*node.cons[agent], constraint)
+        cons = (*node.cons[agent], *added)
         others = [k for k in range(self.problem.n_agents) if k != agent]
         res = self.ctx.plan_agent(agent, cons, others, node.pos, self.w, self.deadline)  # type: ignore[arg-type]
         return cons, res
@@ -448,6 +493,7 @@ def solve_cbs(
     """Optimal CBS (see the module docstring); the result says if a limit was hit."""
     if (why := problem.infeasibility()) is not None:
         return PlanResult(status="unsolvable", solver="cbs", message=why)
+    warm_up()
     return _ConflictSearch(
         problem, 1.0, time_limit_s, node_limit, classify_limit, bypass, context
     ).run()
@@ -465,4 +511,5 @@ def solve_ecbs(
         raise ValueError(f"w={w!r} is invalid: ECBS needs a finite weight > 1 (use CBS for 1)")
     if (why := problem.infeasibility()) is not None:
         return PlanResult(status="unsolvable", solver="ecbs", message=why)
+    warm_up()
     return _ConflictSearch(problem, w, time_limit_s, node_limit, 1, False, context).run()

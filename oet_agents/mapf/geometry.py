@@ -13,7 +13,7 @@ from functools import cache
 
 import numpy as np
 
-from oet_gym.actions import ACTION_DELTAS
+from oet_gym.actions import ACTION_DELTAS, delta_to_action
 
 __all__ = [
     "EDGE",
@@ -22,6 +22,7 @@ __all__ = [
     "conflicting_moves",
     "find_conflicts",
     "footprint",
+    "mid_step_moves",
     "pad_positions",
     "region",
 ]
@@ -87,17 +88,14 @@ def _move_table(radius: float, connectivity: int) -> dict[int, tuple[tuple[int, 
 def conflicting_moves(
     u: int, v: int, radius: float, shape: tuple[int, int], connectivity: int
 ) -> set[int]:
-    """Every move ``x → y`` (encoded ``x * n_cells + y``) that conflicts with ``u → v``.
+    """Every move (encoded ``x * 9 + b``, cell x, action b) that conflicts with ``u → v``.
 
     Conflict means the two agents come closer than ``radius`` at some moment of the step;
     the set includes moves that end in, or start from, the other's footprint.
     """
     h, w = shape
-    nc = h * w
     ur, uc = divmod(u, w)
     vr, vc = divmod(v, w)
-    from oet_gym.actions import delta_to_action
-
     a = delta_to_action(vr - ur, vc - uc)
     out = set()
     for dr, dc, b in _move_table(radius, connectivity)[a]:
@@ -106,7 +104,7 @@ def conflicting_moves(
             continue
         yr, yc = xr + int(ACTION_DELTAS[b][0]), xc + int(ACTION_DELTAS[b][1])
         if 0 <= yr < h and 0 <= yc < w:
-            out.add((xr * w + xc) * nc + yr * w + yc)
+            out.add((xr * w + xc) * 9 + b)
     return out
 
 
@@ -160,9 +158,7 @@ def find_conflicts(
     return out
 
 
-def cat_layers(
-    positions: np.ndarray, radii: np.ndarray, shape: tuple[int, int]
-) -> list[list[int]]:
+def cat_layers(positions: np.ndarray, radii: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """Conflict-avoidance table: per time, per cell, how many agents' footprints cover it.
 
     Args:
@@ -175,7 +171,7 @@ def cat_layers(
     m, length = positions.shape[:2]
     nc = h * w
     if m == 0:
-        return [[0] * nc]
+        return np.zeros((1, nc), dtype=np.int64)
     flats = []
     tbase = (np.arange(length) * nc)[None, :, None]
     pos = positions.astype(np.int64)
@@ -187,7 +183,7 @@ def cat_layers(
         ok = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
         flats.append((tbase + rr * w + cc)[ok])
     counts = np.bincount(np.concatenate(flats), minlength=length * nc)
-    return counts.reshape(length, nc).tolist()
+    return counts.reshape(length, nc)
 
 
 @cache
@@ -214,17 +210,14 @@ def _mid_table(radius: float, connectivity: int) -> dict[int, tuple[tuple[int, i
 def mid_step_moves(
     u: int, v: int, radius: float, shape: tuple[int, int], connectivity: int
 ) -> list[int]:
-    """Moves (``x * n_cells + y``) that conflict with ``u → v`` only during the step."""
+    """Moves (``x * 9 + b``) that conflict with ``u → v`` only during the step."""
     h, w = shape
-    nc = h * w
     ur, uc = divmod(u, w)
     vr, vc = divmod(v, w)
-    from oet_gym.actions import delta_to_action
-
     out = []
     for dr, dc, b in _mid_table(radius, connectivity)[delta_to_action(vr - ur, vc - uc)]:
         xr, xc = ur + dr, uc + dc
         yr, yc = xr + int(ACTION_DELTAS[b][0]), xc + int(ACTION_DELTAS[b][1])
         if 0 <= xr < h and 0 <= xc < w and 0 <= yr < h and 0 <= yc < w:
-            out.append((xr * w + xc) * nc + yr * w + yc)
+            out.append((xr * w + xc) * 9 + b)
     return out

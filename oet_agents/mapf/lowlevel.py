@@ -12,6 +12,13 @@ with the fewest such conflicts.
 
 Beyond the last layer nothing depends on time, so states later than that collapse onto
 it: the search space is finite and an unreachable goal ends the search.
+
+:func:`search` runs the compiled kernel (:mod:`oet_agents.mapf._kernel`);
+:func:`search_reference` is the same algorithm in plain Python, kept as the readable
+definition the tests compare the kernel with.
+
+Moves are indices into the action table (:mod:`oet_gym.actions`; 0 is the wait, 1–4 the
+side moves, 5–8 the diagonals); a move ``u → v`` by action ``a`` is encoded ``u * 9 + a``.
 """
 
 from __future__ import annotations
@@ -25,9 +32,26 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from oet_agents.mapf._kernel import search_kernel
 from oet_gym.actions import ACTION_DELTAS
 
-__all__ = ["GridGraph", "Layers", "SearchTimeout", "SingleResult", "search"]
+__all__ = [
+    "GridGraph",
+    "Layers",
+    "SearchTimeout",
+    "SingleResult",
+    "move_key",
+    "search",
+    "search_reference",
+]
+
+N_MOVES = 9
+
+
+def move_key(cell: int, action: int) -> int:
+    """Encoding of the move ``action`` out of ``cell``."""
+    return cell * N_MOVES + action
+
 
 _CHECK_EVERY = 512
 
@@ -51,8 +75,13 @@ class GridGraph:
         self.n_cells = h * w
         self.free_flat = free.reshape(-1).copy()
         actions = range(1, 5) if connectivity == 4 else range(1, 9)
+        self.n_actions = 5 if connectivity == 4 else 9
+        self.diagonal_cost = diagonal_cost
         rows, cols, costs = [], [], []
-        succ: list[list[tuple[int, float]]] = [[] for _ in range(self.n_cells)]
+        succ: list[list[tuple[int, float, int]]] = [[] for _ in range(self.n_cells)]
+        #: nbr[u, a]: the cell action a leads to from u, or -1 (a = 0: the wait).
+        self.nbr = np.full((self.n_cells, self.n_actions), -1, dtype=np.int64)
+        self.nbr[:, 0] = np.arange(self.n_cells)
         for a in actions:
             dr, dc = (int(v) for v in ACTION_DELTAS[a])
             cost = diagonal_cost if dr and dc else 1.0
@@ -64,29 +93,26 @@ class GridGraph:
                     cn = c + dc
                     if 0 <= cn < w and free[rn, cn]:
                         u, v = r * w + c, rn * w + cn
-                        succ[u].append((v, cost))
+                        succ[u].append((v, cost, a))
+                        self.nbr[u, a] = v
                         rows.append(u)
                         cols.append(v)
                         costs.append(cost)
-        self.succ: list[tuple[tuple[int, float], ...]] = [tuple(s) for s in succ]
+        self.succ: list[tuple[tuple[int, float, int], ...]] = [tuple(s) for s in succ]
         # reversed graph: distances *to* a goal are distances *from* it on the transpose
         self._reverse = csr_matrix((costs, (cols, rows)), shape=(self.n_cells, self.n_cells))
-        self._dist: dict[int, list[float]] = {}
-        self._with_wait: dict[float, list[tuple[tuple[int, float], ...]]] = {}
+        self._dist: dict[int, np.ndarray] = {}
 
-    def with_wait(self, wait_cost: float) -> list[tuple[tuple[int, float], ...]]:
-        """Per cell the wait (first) and the moves, as ``(next cell, cost)``."""
-        cached = self._with_wait.get(wait_cost)
-        if cached is None:
-            cached = [((u, wait_cost), *s) for u, s in enumerate(self.succ)]
-            self._with_wait[wait_cost] = cached
-        return cached
+    def move_costs(self, wait_cost: float) -> np.ndarray:
+        """Cost of each action index (0 = the wait)."""
+        out = np.array([wait_cost, 1.0, 1.0, 1.0, 1.0] + [self.diagonal_cost] * 4)
+        return out[: self.n_actions]
 
-    def distances_to(self, goal: int) -> list[float]:
+    def distances_to(self, goal: int) -> np.ndarray:
         """Cost of the cheapest static path from every cell to ``goal`` (inf if none)."""
         d = self._dist.get(goal)
         if d is None:
-            d = dijkstra(self._reverse, directed=True, indices=goal).tolist()
+            d = dijkstra(self._reverse, directed=True, indices=goal)
             self._dist[goal] = d
         return d
 
@@ -96,50 +122,81 @@ class GridGraph:
         if todo:
             table = dijkstra(self._reverse, directed=True, indices=todo)
             for g, row in zip(todo, table, strict=True):
-                self._dist[g] = row.tolist()
+                self._dist[g] = row
 
 
 @dataclass
 class Layers:
-    """Time-layered sets of forbidden cells and moves (see the module docstring).
+    """Time-layered forbidden cells and moves (see the module docstring).
 
     Attributes:
-        vertex: ``vertex[t]``: cells forbidden at time ``t``; the last holds for ever after.
-        edge: ``edge[t]``: moves ``u * n_cells + v`` forbidden from ``t`` to ``t + 1``; the
-            last holds for ever after.
+        vertex: ``(T_v + 1, n_cells)`` bool, ``vertex[t, v]``: ``v`` forbidden at ``t``; the
+            last layer holds for ever after.
+        edge: ``(T_e + 1, n_cells, n_actions)`` bool, ``edge[t, u, a]``: action ``a`` out of
+            ``u`` forbidden from ``t`` to ``t + 1``; the last layer holds for ever after.
+            None when no move is forbidden.
     """
 
-    vertex: list[set[int]]
-    edge: list[set[int]]
+    vertex: np.ndarray
+    edge: np.ndarray | None = None
 
     @staticmethod
-    def empty() -> Layers:
+    def empty(n_cells: int) -> Layers:
         """No constraint at all."""
-        return Layers([set()], [set()])
+        return Layers(np.zeros((1, n_cells), dtype=bool))
 
-    @property
-    def horizon(self) -> int:
-        """Index of the permanent (last) layer."""
-        return max(len(self.vertex), len(self.edge)) - 1
+    @staticmethod
+    def from_sets(
+        vertex: dict[int, set[int]],
+        edge: dict[int, set[int]],
+        n_cells: int,
+        n_actions: int,
+        vertex_on: dict[int, set[int]] | None = None,
+        edge_on: dict[int, set[int]] | None = None,
+    ) -> Layers:
+        """Layers from ``{t: cells}`` and ``{t: move keys}``.
 
-    def goal_last(self, goal: int, n_cells: int) -> int:
+        ``vertex_on`` / ``edge_on`` forbid from ``t`` on, for good; without them the
+        permanent layer is empty.
+        """
+        vertex_on = vertex_on or {}
+        edge_on = edge_on or {}
+        horizon = max([*vertex, *edge, *vertex_on, *edge_on, -1]) + 1
+        v = np.zeros((horizon + 1, n_cells), dtype=bool)
+        for t, cells in vertex.items():
+            v[t, list(cells)] = True
+        for t, cells in vertex_on.items():
+            v[t:, list(cells)] = True
+        e = None
+        if any(edge.values()) or any(edge_on.values()):
+            e = np.zeros((horizon + 1, n_cells, n_actions), dtype=bool)
+            for on, table in ((False, edge), (True, edge_on)):
+                for t, keys in table.items():
+                    if keys:
+                        k = np.fromiter(keys, dtype=np.int64)
+                        x, b = k // N_MOVES, k % N_MOVES
+                        keep = b < n_actions
+                        if on:
+                            e[t:, x[keep], b[keep]] = True
+                        else:
+                            e[t, x[keep], b[keep]] = True
+        return Layers(v, e)
+
+    def goal_last(self, goal: int) -> int:
         """Latest time before the permanent layer at which resting on ``goal`` is forbidden.
 
-        Returns -1 if never; a large number if the permanent layer forbids it.
+        Returns -1 if never; a huge number if the permanent layer forbids it.
         """
-        wait = goal * n_cells + goal
-        last = -1
-        nv, ne = len(self.vertex), len(self.edge)
-        if goal in self.vertex[-1] or wait in self.edge[-1]:
+        if self.vertex[-1, goal] or (self.edge is not None and self.edge[-1, goal, 0]):
             return 1 << 60
-        for t in range(nv - 2, -1, -1):
-            if goal in self.vertex[t]:
-                last = t
-                break
-        for t in range(ne - 2, last, -1):
-            if wait in self.edge[t]:
-                last = t
-                break
+        last = -1
+        hits = np.flatnonzero(self.vertex[:-1, goal])
+        if len(hits):
+            last = int(hits[-1])
+        if self.edge is not None:
+            hits = np.flatnonzero(self.edge[:-1, goal, 0])
+            if len(hits):
+                last = max(last, int(hits[-1]))
         return last
 
 
@@ -162,7 +219,7 @@ class SingleResult:
     expanded: int
 
 
-def search(  # noqa: C901 - the hot loop, kept in one function for speed
+def search(
     graph: GridGraph,
     start: int,
     goal: int,
@@ -170,36 +227,109 @@ def search(  # noqa: C901 - the hot loop, kept in one function for speed
     *,
     wait_cost: float,
     terminal_goal: bool,
-    cat: list[list[int]] | None = None,
+    cat: np.ndarray | None = None,
     w: float = 1.0,
     deadline: float = math.inf,
-    node_limit: int = 1_000_000,
+    node_limit: int = 2_000_000,
 ) -> SingleResult | None:
     """Space-time A* (``w == 1``) or focal search (``w > 1``) from ``start`` to ``goal``.
 
     Optimal for the cost model when ``w == 1`` (ties broken by fewer CAT conflicts, then
-    deeper nodes); cost within ``w`` of optimal otherwise.
+    deeper nodes); cost within ``w`` of optimal otherwise. The compiled search checks no
+    clock: the deadline is checked before it starts, and ``node_limit`` bounds one call.
+
+    Args:
+        graph: The agent kind's moves.
+        start: Start cell index.
+        goal: Goal cell index.
+        layers: What is forbidden when.
+        wait_cost: Cost of one wait.
+        terminal_goal: The agent may not touch its goal before its final arrival.
+        cat: Optional ``(T + 1, n_cells)`` conflict counts (last layer permanent).
+        w: Focal weight (1 = optimal A*).
+        deadline: ``time.monotonic()`` value after which to give up.
+        node_limit: Expansions after which to give up.
 
     Returns:
         The path, or None if no path exists under the layers (or ``node_limit`` was hit).
 
     Raises:
-        SearchTimeout: when ``time.monotonic()`` passes ``deadline``.
+        SearchTimeout: when ``time.monotonic()`` has passed ``deadline``.
     """
-    nc = graph.n_cells
+    if time.monotonic() > deadline:
+        raise SearchTimeout
     hv = graph.distances_to(goal)
     if hv[start] == math.inf:
         return None
-    vertex, edge = layers.vertex, layers.edge
-    pv, pe = len(vertex) - 1, len(edge) - 1
-    goal_last = layers.goal_last(goal, nc)
+    goal_last = layers.goal_last(goal)
     if goal_last >= 1 << 60:
         return None
+    edge = layers.edge
+    use_edge = edge is not None
+    if edge is None:
+        edge = _NO_EDGE
+    use_cat = cat is not None
+    if cat is None:
+        cat = _NO_CAT
+    status, cells, cost, lb, conflicts, expanded = search_kernel(
+        graph.nbr,
+        graph.move_costs(wait_cost),
+        hv,
+        start,
+        goal,
+        layers.vertex,
+        edge,
+        use_edge,
+        cat,
+        use_cat,
+        goal_last,
+        goal_last if terminal_goal else -1,
+        float(w),
+        node_limit,
+    )
+    if status != 0:
+        return None
+    return SingleResult(cells.tolist(), cost, lb, conflicts, expanded)
+
+
+_NO_EDGE = np.zeros((1, 1, 1), dtype=bool)
+_NO_CAT = np.zeros((1, 1), dtype=np.int64)
+
+
+def search_reference(  # noqa: C901 - one loop, the readable definition
+    graph: GridGraph,
+    start: int,
+    goal: int,
+    layers: Layers,
+    *,
+    wait_cost: float,
+    terminal_goal: bool,
+    cat: np.ndarray | None = None,
+    w: float = 1.0,
+    deadline: float = math.inf,
+    node_limit: int = 1_000_000,
+) -> SingleResult | None:
+    """The plain-Python definition of :func:`search` (same arguments and result)."""
+    nc = graph.n_cells
+    hv = graph.distances_to(goal).tolist()
+    if hv[start] == math.inf:
+        return None
+    goal_last = layers.goal_last(goal)
+    if goal_last >= 1 << 60:
+        return None
+    vertex = [set(np.flatnonzero(row).tolist()) for row in layers.vertex]
+    edge = [
+        {u * nc + int(graph.nbr[u, a]) for u, a in zip(*np.nonzero(lay), strict=True)}
+        for lay in (layers.edge if layers.edge is not None else np.zeros((1, 1, 1), bool))
+    ]
+    pv, pe = len(vertex) - 1, len(edge) - 1
     use_edge = any(edge)
     use_vertex = any(vertex)
-    pc = len(cat) - 1 if cat else -1
+    cat_rows = cat.tolist() if cat is not None else None
+    pc = len(cat_rows) - 1 if cat_rows else -1
     collapse = max(pv, pe, pc, goal_last + 1, 0)
-    succ = graph.with_wait(wait_cost)
+    costs = graph.move_costs(wait_cost)
+    succ = [((u, float(costs[0])), *((v, c) for v, c, _ in s)) for u, s in enumerate(graph.succ)]
     goal_block = goal_last if terminal_goal else -1
     inf = math.inf
     # nodes: (cell, t, g, conflicts, parent)
@@ -265,7 +395,7 @@ def search(  # noqa: C901 - the hot loop, kept in one function for speed
         kbase = (t1 if t1 < collapse else collapse) * nc
         vlay = vertex[t1 if t1 < pv else pv] if use_vertex else None
         elay = edge[t if t < pe else pe] if use_edge else None
-        clay = cat[t1 if t1 < pc else pc] if cat else None
+        clay = cat_rows[t1 if t1 < pc else pc] if cat_rows else None
         base = cell * nc
         for v, cost in succ[cell]:
             if vlay is not None and v in vlay:

@@ -14,9 +14,10 @@ import time
 
 import numpy as np
 
+from oet_agents.mapf._kernel import warm_up
 from oet_agents.mapf.cbs import SolverContext
 from oet_agents.mapf.geometry import footprint, mid_step_moves
-from oet_agents.mapf.lowlevel import Layers, SearchTimeout
+from oet_agents.mapf.lowlevel import N_MOVES, Layers, SearchTimeout
 from oet_agents.mapf.plan import Plan, PlanResult
 from oet_agents.mapf.problem import MAPFProblem
 
@@ -30,16 +31,22 @@ class _Reservations:
     agent is stamped with its radius to that group.
     """
 
-    def __init__(self, radii: np.ndarray, ctx: SolverContext) -> None:
+    def __init__(self, radii: np.ndarray, ctx: SolverContext, n_actions: int) -> None:
         self.radii = radii
         self.ctx = ctx
-        self.layers = Layers([set()], [set()])
+        self.layers = Layers(
+            np.zeros((1, ctx.n_cells), dtype=bool),
+            np.zeros((1, ctx.n_cells, n_actions), dtype=bool),
+        )
 
     def _extend(self, length: int) -> None:
         v, e = self.layers.vertex, self.layers.edge
-        while len(v) < length:
-            v.append(set(v[-1]))
-            e.append(set(e[-1]))
+        assert e is not None
+        if len(v) < length:
+            extra = length - len(v)
+            v = np.concatenate([v, np.repeat(v[-1:], extra, axis=0)])
+            e = np.concatenate([e, np.repeat(e[-1:], extra, axis=0)])
+            self.layers = Layers(v, e)
 
     def add(self, j: int, cells: list[int]) -> None:
         """Reserve agent ``j``'s path (and its rest at the last cell for good)."""
@@ -49,25 +56,30 @@ class _Reservations:
         off = footprint(radius)
         self._extend(len(cells))
         v, e = self.layers.vertex, self.layers.edge
-        horizon = len(v) - 1
+        assert e is not None
+        n_actions = e.shape[2]
         arr = np.asarray(cells, dtype=np.int64)
         rr = (arr // w)[:, None] + off[None, :, 0]
         cc = (arr % w)[:, None] + off[None, :, 1]
         ok = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
         flat = rr * w + cc
         last = len(cells) - 1
+        tt = np.broadcast_to(np.arange(len(cells))[:, None], flat.shape)
+        v[tt[:last][ok[:last]], flat[:last][ok[:last]]] = True
+        v[last:, flat[last][ok[last]]] = True  # the rest, in every later layer
         conn = ctx.problem.connectivity
         for t in range(len(cells)):
-            stamp = flat[t][ok[t]].tolist()
             u = cells[t]
-            mids = mid_step_moves(u, cells[t + 1] if t < last else u, radius, ctx.shape, conn)
+            keys = mid_step_moves(u, cells[t + 1] if t < last else u, radius, ctx.shape, conn)
+            if not keys:
+                continue
+            k = np.asarray(keys, dtype=np.int64)
+            x, b = k // N_MOVES, k % N_MOVES
+            keep = b < n_actions
             if t < last:
-                v[t].update(stamp)
-                e[t].update(mids)
-            else:  # the rest: every later layer, including the permanent one
-                for k in range(t, horizon + 1):
-                    v[k].update(stamp)
-                    e[k].update(mids)
+                e[t, x[keep], b[keep]] = True
+            else:
+                e[t:, x[keep], b[keep]] = True
 
 
 def solve_pa(
@@ -78,6 +90,7 @@ def solve_pa(
     context: SolverContext | None = None,
 ) -> PlanResult:
     """Prioritized planning; see the module docstring."""
+    warm_up()
     t0 = time.monotonic()
     if (why := problem.infeasibility()) is not None:
         return PlanResult(status="unsolvable", solver="pa", message=why)
@@ -96,7 +109,7 @@ def solve_pa(
     planned = 0
     message = ""
     for attempt in range(restarts + 1):
-        reservations = {g: _Reservations(rows[g], ctx) for g in rows}
+        reservations = {g: _Reservations(rows[g], ctx, ctx.graphs[0].n_actions) for g in rows}
         paths: list[list[int] | None] = [None] * n
         costs = [0.0] * n
         failed = None

@@ -149,6 +149,7 @@ class MAPFProblem:
         snapshot: TaskSnapshot,
         agents: list[int] | None = None,
         debris_margin_um: float = 0.0,
+        diagonal_cost: float = 1.0,
     ) -> MAPFProblem:
         """The OET planning problem of a :class:`~oet_gym.task.snapshot.TaskSnapshot`.
 
@@ -157,6 +158,10 @@ class MAPFProblem:
             agents: Indices of the beads to plan for (default: every active bead). Beads
                 that have arrived are static obstacles; failed beads are debris discs.
             debris_margin_um: Extra inflation of debris discs (impurities drift).
+            diagonal_cost: 1 (default): every step, move or wait, costs one control period,
+                so the sum of costs is the sum of the beads' arrival times; √2 for
+                Euclidean path length (optimal CBS is much slower on it: the costs of
+                the alternatives spread over many close values).
         """
         from oet_gym.task.snapshot import ACTIVE, ARRIVED
 
@@ -196,7 +201,7 @@ class MAPFProblem:
             goals=snapshot.goals[idx],
             radius=radius,
             connectivity=8,
-            diagonal_cost=math.sqrt(2.0),
+            diagonal_cost=diagonal_cost,
             wait_cost=1.0,
             terminal_goals=True,
             agent_ids=tuple(snapshot.agent_ids[i] for i in idx),

@@ -10,6 +10,7 @@ from __future__ import annotations
 import time
 from typing import Literal
 
+from oet_agents.mapf._kernel import warm_up
 from oet_agents.mapf.cbs import SolverContext, solve_cbs, solve_ecbs
 from oet_agents.mapf.plan import PlanResult, PlanValidationError, validate_plan
 from oet_agents.mapf.prioritized import solve_pa
@@ -54,6 +55,7 @@ def solve(
         raise ValueError(f"time_limit_s={time_limit_s!r} is invalid: allowed > 0")
     if not node_limit >= 1:
         raise ValueError(f"node_limit={node_limit!r} is invalid: allowed >= 1")
+    warm_up()  # compiling the low level is not part of any solver's time
     t0 = time.monotonic()
     chain = (method, *(FALLBACKS[method] if fallback else ()))
     ctx = SolverContext(problem)
@@ -70,9 +72,7 @@ def solve(
             result = solve_ecbs(problem, w=w, time_limit_s=left, node_limit=node_limit, context=ctx)
         else:
             result = solve_pa(problem, time_limit_s=left, context=ctx)
-        attempts.append(
-            {"solver": name, "status": result.status, "runtime_s": result.runtime_s}
-        )
+        attempts.append({"solver": name, "status": result.status, "runtime_s": result.runtime_s})
         if result.status not in ("timeout", "node_limit"):
             break
     assert result is not None
