@@ -29,6 +29,7 @@ class KinematicBackend:
         self._traps = np.zeros((0, 2))
         self._beads = np.zeros((0, 2))
         self._on = np.zeros(0, dtype=bool)
+        self._all_on = True
         self._types = np.zeros(0, dtype=np.int64)
         self._debris = np.zeros((0, 2))
         self._debris_r = _frozen(np.zeros(0))
@@ -53,6 +54,7 @@ class KinematicBackend:
         self._traps = _frozen(bead_positions.copy())
         self._beads = self._traps
         self._on = _frozen(np.ones(len(bead_positions), dtype=bool))
+        self._all_on = True
         self._time = 0.0
         imp = spawn_impurities(self.config, bead_positions, self._types, rng)
         self._debris, self._debris_r, self._debris_v = (
@@ -71,7 +73,10 @@ class KinematicBackend:
                 f"trap_targets must be a finite {self._traps.shape} array, got {trap_targets.shape}"
             )
         dt = self.config.control_period_s
-        self._traps = _frozen(np.where(self._on[:, None], trap_targets, self._traps))
+        if self._all_on:
+            self._traps = _frozen(trap_targets.copy())
+        else:
+            self._traps = _frozen(np.where(self._on[:, None], trap_targets, self._traps))
         self._noise(rng)
         if len(self._debris):
             d = self.config.disturbances
@@ -101,6 +106,7 @@ class KinematicBackend:
         on = self._on.copy()
         on[np.asarray(beads, dtype=np.int64)] = False
         self._on = _frozen(on)
+        self._all_on = bool(on.all())
 
     def close(self) -> None:
         """Nothing to release."""
@@ -113,7 +119,7 @@ class KinematicBackend:
         if sigma > 0 and on.any():
             beads = self._traps.copy()
             beads[on] += rng.normal(scale=sigma, size=(int(on.sum()), 2))
-        if not on.all():
+        if not self._all_on:
             beads = np.where(on[:, None], beads, self._beads)
         self._beads = _frozen(beads) if beads.flags.writeable else beads
 
