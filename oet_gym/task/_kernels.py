@@ -10,6 +10,9 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+#: Canvas value of blocked cells (``oet_gym.task.occupancy.BLOCKED``).
+BLOCKED = 1 << 20
+
 
 @numba.njit(cache=True)
 def add_footprints(
@@ -44,6 +47,35 @@ def add_footprints(
         for t in range(n_types):
             for k in range(n_offsets[t, u]):
                 canvas[t, r0 + offsets[t, u, k, 0], c0 + offsets[t, u, k, 1]] += 1
+
+
+@numba.njit(cache=True)
+def mark_goal_and_mask(
+    maps: np.ndarray,
+    masks: np.ndarray,
+    i: int,
+    cells: np.ndarray,
+    goals: np.ndarray,
+    deltas: np.ndarray,
+) -> None:
+    """Bead ``i``: position and goal marks on channels 0 and 1 (zero already) and its mask.
+
+    The mask reads channel 2, which must be complete (see :func:`observe`).
+    """
+    h, w = maps.shape[2], maps.shape[3]
+    ch, cw = h // 2, w // 2
+    maps[i, 0, ch, cw] = 1.0
+    dr = goals[i, 0] - cells[i, 0]
+    dc = goals[i, 1] - cells[i, 1]
+    bound_r = (h - 1 - ch) if dr > 0 else ch
+    bound_c = (w - 1 - cw) if dc > 0 else cw
+    scale = 1.0 / max(1.0, abs(dr) / max(bound_r, 1e-12), abs(dc) / max(bound_c, 1e-12))
+    pr = min(max(int(np.rint(dr * scale)), -ch), h - 1 - ch)
+    pc = min(max(int(np.rint(dc * scale)), -cw), w - 1 - cw)
+    maps[i, 1, ch + pr, cw + pc] = 1.0
+    masks[i, 0] = 1
+    for a in range(1, deltas.shape[0]):
+        masks[i, a] = 0 if maps[i, 2, ch + deltas[a, 0], cw + deltas[a, 1]] > 0.0 else 1
 
 
 @numba.njit(cache=True)
@@ -82,18 +114,97 @@ def observe(
                 maps[i, 0, r, c] = 0.0
                 maps[i, 1, r, c] = 0.0
                 maps[i, 2, r, c] = 1.0 if v > limit else 0.0
-        maps[i, 0, ch, cw] = 1.0
-        dr = goals[i, 0] - cells[i, 0]
-        dc = goals[i, 1] - cells[i, 1]
-        bound_r = (h - 1 - ch) if dr > 0 else ch
-        bound_c = (w - 1 - cw) if dc > 0 else cw
-        scale = 1.0 / max(1.0, abs(dr) / max(bound_r, 1e-12), abs(dc) / max(bound_c, 1e-12))
-        pr = min(max(int(np.rint(dr * scale)), -ch), h - 1 - ch)
-        pc = min(max(int(np.rint(dc * scale)), -cw), w - 1 - cw)
-        maps[i, 1, ch + pr, cw + pc] = 1.0
-        masks[i, 0] = 1
-        for a in range(1, deltas.shape[0]):
-            masks[i, a] = 0 if maps[i, 2, ch + deltas[a, 0], cw + deltas[a, 1]] > 0.0 else 1
+        mark_goal_and_mask(maps, masks, i, cells, goals, deltas)
+
+
+@numba.njit(cache=True)
+def add_discs(canvas: np.ndarray, discs: np.ndarray, pad_r: int, pad_c: int) -> None:
+    """Add ``BLOCKED`` to ``canvas`` on the workspace cells of ``discs`` (``(T, H, W)`` bool)."""
+    for t in range(discs.shape[0]):
+        for r in range(discs.shape[1]):
+            for c in range(discs.shape[2]):
+                if discs[t, r, c]:
+                    canvas[t, pad_r + r, pad_c + c] += BLOCKED
+
+
+@numba.njit(cache=True)
+def observe_all(
+    static_canvas: np.ndarray,
+    discs: np.ndarray,
+    cells: np.ndarray,
+    types: np.ndarray,
+    goals: np.ndarray,
+    status: np.ndarray,
+    offsets: np.ndarray,
+    n_offsets: np.ndarray,
+    own_cells: np.ndarray,
+    n_own: np.ndarray,
+    pad_r: int,
+    pad_c: int,
+    deltas: np.ndarray,
+    canvas: np.ndarray,
+    maps: np.ndarray,
+    masks: np.ndarray,
+    mask_codes: np.ndarray,
+) -> None:
+    """The observation of every bead in one call, from the bead status.
+
+    The same as :func:`add_footprints` of the active and arrived traps (``status`` 0 or 1)
+    on the static canvas, then :func:`observe` with them counted, then the mask "STOP only"
+    for beads that are done (``status`` != 0).
+
+    Args:
+        static_canvas: ``(T, Hc, Wc)`` int32 static canvas.
+        discs: ``(T, H, W)`` bool workspace cells blocked by free discs, or ``(0, H, W)``.
+        cells: ``(N, 2)`` trap cells.
+        types: ``(N,)`` type indices.
+        goals: ``(N, 2)`` assigned goal cells.
+        status: ``(N,)`` bead status.
+        offsets: Footprint offsets, as in :func:`add_footprints`.
+        n_offsets: Their valid lengths.
+        own_cells: ``(T, K, 2)`` patch cells of each type's own footprint, padded...
+        n_own: ``(T,)`` ...with the valid lengths.
+        pad_r: Row offset of the workspace in the canvas.
+        pad_c: Column offset of the workspace in the canvas.
+        deltas: ``(9, 2)`` action deltas.
+        canvas: Scratch of the shape of ``static_canvas``, overwritten.
+        maps: ``(N, 3, H, W)`` float32 output, every entry written.
+        masks: ``(N, 9)`` int8 output.
+        mask_codes: ``(N,)`` int64 output: each mask as bits (bit ``a`` = action ``a``).
+    """
+    n = cells.shape[0]
+    canvas[:] = static_canvas
+    h, w = maps.shape[2], maps.shape[3]
+    ch, cw = h // 2, w // 2
+    if discs.shape[0]:
+        add_discs(canvas, discs, pad_r, pad_c)
+    present = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        present[i] = status[i] <= 1
+    add_footprints(canvas, cells, types, present, offsets, n_offsets, pad_r, pad_c)
+    for i in range(n):
+        t = types[i]
+        top = cells[i, 0] + pad_r - ch
+        left = cells[i, 1] + pad_c - cw
+        # plain loops, one channel and row at a time (the compiler vectorises them)
+        maps[i, :2] = 0.0
+        for r in range(h):
+            src = canvas[t, top + r]
+            dst = maps[i, 2, r]
+            for c in range(w):
+                dst[c] = np.float32(src[left + c] > 0)
+        if present[i]:  # inside its own footprint, its own trap counts 1
+            for q in range(n_own[t]):
+                r, c = own_cells[t, q, 0], own_cells[t, q, 1]
+                maps[i, 2, r, c] = np.float32(canvas[t, top + r, left + c] > 1)
+        mark_goal_and_mask(maps, masks, i, cells, goals, deltas)
+        if status[i] != 0:
+            masks[i, :] = 0
+            masks[i, 0] = 1
+        code = 0
+        for a in range(masks.shape[1]):
+            code += int(masks[i, a]) << a
+        mask_codes[i] = code
 
 
 @numba.njit(cache=True)
@@ -240,25 +351,29 @@ def move(
     types: np.ndarray,
     reachable: np.ndarray,
     deltas: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
+    cell_um: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Target cells of one step (step 1 of ``OETTask.step``).
 
     An active bead's trap moves by its action's delta unless the target is not
     ``reachable`` for its type (``(T, H + 2, W + 2)``, padded by one cell: outside the grid
     or against the wall), in which case it holds and is flagged invalid. Beads that are done
-    do not move. Returns ``(target (N, 2), invalid (N,))``.
+    do not move. Returns ``(target (N, 2), invalid (N,), centres (N, 2))``, ``centres`` the
+    (x, y) µm centres of the target cells (:func:`oet_gym.task.grid.cell_centres`).
     """
     n = cells.shape[0]
     target = cells.copy()
     invalid = np.zeros(n, dtype=np.bool_)
+    centres = np.empty((n, 2))
     for i in range(n):
-        if status[i] != 0:
-            continue
-        r = cells[i, 0] + deltas[actions[i], 0]
-        c = cells[i, 1] + deltas[actions[i], 1]
-        if reachable[types[i], r + 1, c + 1]:
-            target[i, 0] = r
-            target[i, 1] = c
-        else:
-            invalid[i] = True
-    return target, invalid
+        if status[i] == 0:
+            r = cells[i, 0] + deltas[actions[i], 0]
+            c = cells[i, 1] + deltas[actions[i], 1]
+            if reachable[types[i], r + 1, c + 1]:
+                target[i, 0] = r
+                target[i, 1] = c
+            else:
+                invalid[i] = True
+        centres[i, 0] = (target[i, 1] + 0.5) * cell_um
+        centres[i, 1] = (target[i, 0] + 0.5) * cell_um
+    return target, invalid, centres

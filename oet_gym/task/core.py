@@ -22,9 +22,11 @@ Order of one step:
 5. every ``assignment_period`` steps, goals are re-assigned within each type;
 6. rewards, observations and the snapshot.
 
-Steps 1, 3–4 and the rewards run in compiled loops (:mod:`oet_gym.task._kernels`: ``move``
-and ``judge``), checked against the readable definitions and hand-worked worlds in the
-tests.
+Steps 1, 3–4, the rewards and the observations run in compiled loops
+(:mod:`oet_gym.task._kernels`: ``move``, ``judge`` and ``observe_all``), checked against
+the readable definitions and hand-worked worlds in the tests. Snapshot fields that change
+rarely (status, assigned and free goals) and the index sets of the goal assignment are
+kept between steps and rebuilt when their inputs change.
 """
 
 from __future__ import annotations
@@ -66,6 +68,8 @@ class TaskStep:
         events: Event name per bead for this step.
         invalid_action: ``(N,)`` bool, the bead's action was held (left the grid).
         snapshot: The shared read-only snapshot.
+        mask_codes: ``(N,)`` int64, ``action_mask`` as bits (bit ``a`` set when action ``a``
+            is allowed).
     """
 
     maps: np.ndarray
@@ -76,6 +80,7 @@ class TaskStep:
     events: tuple[str, ...]
     invalid_action: np.ndarray
     snapshot: TaskSnapshot
+    mask_codes: np.ndarray
 
 
 class OETTask:
@@ -114,6 +119,8 @@ class OETTask:
             [wall_margin_mask(float(r), config.cell_um, config.grid_shape) for r in self.type_radii]
         )
         self._no_discs = np.zeros((0, 3))
+        self._no_discs.setflags(write=False)
+        self._quiet = (EVENT_NONE,) * self.n
         self._nowhere = np.zeros(self.n, dtype=bool)
         self._limit = self.safe_distances[self.types][:, self.types]
         self._type_names = config.type_names
@@ -121,7 +128,13 @@ class OETTask:
         self._obstacle_cells = np.asarray(config.obstacle_cells, dtype=np.int64).reshape(-1, 2)
         self._obstacle_cells.setflags(write=False)
         self._goal_cells_by_type: tuple[np.ndarray, ...] = ()
-        self._free_goals_cache: tuple[bytes, tuple[np.ndarray, ...]] = (b"", ())
+        self._free_goals: tuple[np.ndarray, ...] | None = None  # None: to recompute
+        # per-step snapshot fields that change rarely, frozen copies (None: to recompute)
+        self._frozen_status: np.ndarray | None = None
+        self._goals = np.zeros((self.n, 2), dtype=np.int64)  # goal_cells[assigned], frozen
+        self._any_free = False  # some bead escaped or collided (it floats free as debris)
+        self._assign_cache: tuple[bytes, tuple[np.ndarray, ...]] = (b"", ())
+        self._snapshot_base: dict[str, object] = {}
         self._obstacle_xy = np.asarray(config.obstacle_cells, dtype=np.float64).reshape(-1, 2)
         self.step_index = 0
         self.status = np.zeros(self.n, dtype=np.int64)
@@ -172,8 +185,13 @@ class OETTask:
         self._goal_cells_by_type = _frozen_tuple(
             goals[self.types == t] for t in range(self.config.n_types)
         )
-        self._free_goals_cache = (b"", ())
+        self._free_goals = None
+        self._frozen_status = None
+        self._any_free = False
+        self._assign_cache = (b"", ())
+        self._snapshot_base = self._snapshot_constants()
         self.world = self.backend.reset(cell_centres(starts, self.config.cell_um), self.types, rng)
+        self._update_goals()
         assigned = False
         if self.config.goal_assignment != "off":
             self._assign()
@@ -184,7 +202,7 @@ class OETTask:
         return self._result(
             zeros,
             np.zeros(self.n, bool),
-            (EVENT_NONE,) * self.n,
+            self._quiet,
             np.zeros(self.n, bool),
             assigned,
             debris,
@@ -200,19 +218,20 @@ class OETTask:
         """
         cfg = self.config
         active = self.status == ACTIVE
-        target, invalid = _kernels.move(
+        target, invalid, centres = _kernels.move(
             self.cells,
             np.asarray(actions, dtype=np.int64),
             self.status,
             self.types,
             self._reachable,
             self._deltas,
+            cfg.cell_um,
         )
         target.setflags(write=False)  # a new array every step, shared with the snapshot
         start_cells = self.cells
         self.cells = target
-        goals = self.goal_cells[self.assigned]
-        self.world = self.backend.step(cell_centres(self.cells, cfg.cell_um), rng)
+        goals = self._goals
+        self.world = self.backend.step(centres, rng)
 
         codes = np.zeros(self.n, dtype=np.int8)
         for ev in self.world.events:
@@ -228,14 +247,15 @@ class OETTask:
         else:
             on_block = self._nowhere
         # arrived beads that the world knocked out of their trap free their goal again
-        lost = self._nowhere
-        if (
-            self.world.trapped.sum() < self.n
-            and (lost := (self.status == ARRIVED) & ~self.world.trapped).any()
-        ):
-            self.goal_taken[self.assigned[lost]] = False
-            self.status[lost] = ESCAPED
-            self.backend.release(np.flatnonzero(lost))
+        lost = False
+        if self.world.trapped.sum() < self.n:
+            knocked = (self.status == ARRIVED) & ~self.world.trapped
+            if knocked.any():
+                lost = True
+                self.goal_taken[self.assigned[knocked]] = False
+                self._free_goals_changed()
+                self.status[knocked] = ESCAPED
+                self.backend.release(np.flatnonzero(knocked))
         rw = cfg.rewards
         rewards = np.empty(self.n)
         # steps 3-4: conflicts (the compiled twin of safe_distance.conflict_pairs with the
@@ -260,37 +280,51 @@ class OETTask:
             rewards,
         )
         code_list = codes.tolist()
-        events = tuple(EVENT_NAMES[c] for c in code_list)
-        if any(code_list):
+        events = self._quiet
+        failed = False
+        if any(code_list):  # the judgement changed the status of some beads
+            events = tuple(EVENT_NAMES[c] for c in code_list)
             arrived = codes == _kernels.ARRIVED_EVENT
             if arrived.any():
                 self.goal_taken[self.assigned[arrived]] = True
-            failed = codes >= _kernels.ESCAPE_EVENT
-            if failed.any():
-                self.backend.release(np.flatnonzero(failed))
-        if self._debris_changed(codes, lost):
+                self._free_goals_changed()
+            failed_beads = codes >= _kernels.ESCAPE_EVENT
+            if failed_beads.any():
+                failed = True
+                self.backend.release(np.flatnonzero(failed_beads))
+        if failed or lost:  # these beads now float free as discs
+            self._any_free = True
             debris = self._debris()
             discs = self.occupancy.disc_masks(debris)
+        if lost or any(code_list):
+            self._frozen_status = None
+            terminated = active & (self.status != ACTIVE)
+        else:
+            terminated = np.zeros(self.n, dtype=bool)
         self.step_index += 1
         assigned = False
         if cfg.goal_assignment == "periodic" and self.step_index % cfg.assignment_period == 0:
-            self._assign()
+            self._assign(debris)
             assigned = True
-        terminated = active & (self.status != ACTIVE)
         return self._result(rewards, terminated, events, invalid, assigned, debris, discs)
 
     # ------------------------------------------------------------------ parts
-    @staticmethod
-    def _debris_changed(codes: np.ndarray, lost: np.ndarray) -> bool:
-        """Beads that failed or were knocked out this step now float free as discs."""
-        return bool((codes >= _kernels.ESCAPE_EVENT).any() or lost.any())
+    def _free_goals_changed(self) -> None:
+        """``goal_taken`` changed: the free goals of the snapshot are to recompute."""
+        self._free_goals = None
+
+    def _update_goals(self) -> None:
+        """The assigned goal cell of every bead, frozen (shared with the snapshots)."""
+        goals = self.goal_cells[self.assigned]
+        goals.setflags(write=False)
+        self._goals = goals
 
     def _debris(self) -> np.ndarray:
         """``(K, 3)`` free discs: impurities, and beads that float free after failing."""
         assert self.world is not None
-        free = self.status >= ESCAPED  # escaped or collided
-        if not len(self.world.debris_radii) and not free.any():
+        if not self._any_free and not len(self.world.debris_radii):
             return self._no_discs
+        free = self.status >= ESCAPED  # escaped or collided
         parts = [
             np.column_stack(
                 [self.world.debris_positions.reshape(-1, 2), self.world.debris_radii.reshape(-1)]
@@ -302,20 +336,37 @@ class OETTask:
                     [self.world.bead_positions[free], self.type_radii[self.types[free]]]
                 )
             )
-        return np.concatenate(parts, axis=0)
+        debris = np.concatenate(parts, axis=0)
+        debris.setflags(write=False)
+        return debris
 
-    def _assign(self) -> None:
-        """Kuhn–Munkres within each type over the free goals (eq. 2 costs)."""
+    def _assignment_sets(self) -> tuple[np.ndarray, ...]:
+        """Index sets of the assignment; they change only with the status and taken goals."""
+        key = self.status.tobytes() + self.goal_taken.tobytes()
+        if self._assign_cache[0] != key:
+            beads = np.flatnonzero(self.status == ACTIVE)
+            goals = np.flatnonzero(~self.goal_taken)
+            others = np.flatnonzero(self.status <= ARRIVED)  # active and arrived beads
+            bead_types = self.types[beads]
+            radii = np.ascontiguousarray(self._safe_cells[bead_types][:, self.types[others]])
+            pairs = bead_types[:, None] == self.types[goals][None, :]
+            goal_xy = self.goal_cells[goals].astype(np.float64)
+            self._assign_cache = (key, (beads, goals, others, bead_types, radii, pairs, goal_xy))
+        return self._assign_cache[1]
+
+    def _assign(self, debris: np.ndarray | None = None) -> None:
+        """Kuhn–Munkres within each type over the free goals (eq. 2 costs).
+
+        Args:
+            debris: The output of :meth:`_debris` for the current state, if known.
+        """
         cfg = self.config
-        beads = np.flatnonzero(self.status == ACTIVE)
+        beads, goals, others, bead_types, radii, pairs, goal_xy = self._assignment_sets()
         if not len(beads):
             return
-        goals = np.flatnonzero(~self.goal_taken)
-        others = np.flatnonzero(self.status <= ARRIVED)  # active and arrived beads
-        bead_types = self.types[beads]
         points = self.cells[others].astype(np.float64)
-        radii = self._safe_cells[bead_types][:, self.types[others]]
-        debris = self._debris()
+        if debris is None:
+            debris = self._debris()
         if len(debris) or len(self._obstacle_xy):
             # impurities and free beads (centres in cells) and static obstacle cells, each
             # inflated by the moving bead's radius
@@ -337,52 +388,64 @@ class OETTask:
         # start of its own segments, where it never counts as blocking.
         cost = eq2_cost_kernel(
             self.cells[beads].astype(np.float64),
-            self.goal_cells[goals].astype(np.float64),
+            goal_xy,
             points,
             np.ascontiguousarray(radii),
             len(others),
             float(cfg.detour_discount),
             float(cfg.obstacle_weight),
-            bead_types[:, None] == self.types[goals][None, :],
+            pairs,
             np.inf,
         )
         self.assigned[beads] = goals[assign_goals(cost)]
+        self._update_goals()
 
-    def _snapshot(self, assigned: bool, goals: np.ndarray, debris: np.ndarray) -> TaskSnapshot:
+    def _snapshot_constants(self) -> dict[str, object]:
+        """Snapshot fields fixed for the episode, in field order (the others are placeholders)."""
         cfg = self.config
+        return {
+            "step": 0,
+            "grid_shape": cfg.grid_shape,
+            "cell_um": cfg.cell_um,
+            "type_names": self._type_names,
+            "agent_ids": self.agent_ids,
+            "agent_types": self.types,
+            "cells": None,
+            "trap_positions_um": None,
+            "bead_positions_um": None,
+            "goals": None,
+            "status": None,
+            "goal_cells": self._goal_cells_by_type,
+            "free_goals": None,
+            "obstacle_cells": self._obstacle_cells,
+            "debris": None,
+            "safe_distances": self.safe_distances,
+            "bead_radii": self.type_radii,
+            "assigned_this_step": False,
+        }
+
+    def _snapshot(self, assigned: bool, debris: np.ndarray) -> TaskSnapshot:
         assert self.world is not None
-        taken = self.goal_taken.tobytes()
-        if self._free_goals_cache[0] != taken:
-            self._free_goals_cache = (
-                taken,
-                _frozen_tuple(
-                    self.goal_cells[(self.types == t) & ~self.goal_taken]
-                    for t in range(cfg.n_types)
-                ),
+        if self._free_goals is None:
+            self._free_goals = _frozen_tuple(
+                self.goal_cells[(self.types == t) & ~self.goal_taken]
+                for t in range(self.config.n_types)
             )
-        status = self.status.copy()
-        for arr in (status, goals, debris):
-            arr.setflags(write=False)
-        return TaskSnapshot._from_frozen(
-            step=self.step_index,
-            grid_shape=cfg.grid_shape,
-            cell_um=cfg.cell_um,
-            type_names=self._type_names,
-            agent_ids=self.agent_ids,
-            agent_types=self.types,
-            cells=self.cells,
-            trap_positions_um=self.world.trap_positions,
-            bead_positions_um=self.world.bead_positions,
-            goals=goals,
-            status=status,
-            goal_cells=self._goal_cells_by_type,
-            free_goals=self._free_goals_cache[1],
-            obstacle_cells=self._obstacle_cells,
-            debris=debris,
-            safe_distances=self.safe_distances,
-            bead_radii=self.type_radii,
-            assigned_this_step=assigned,
-        )
+        if self._frozen_status is None:
+            status = self.status.copy()
+            status.setflags(write=False)
+            self._frozen_status = status
+        fields = self._snapshot_base.copy()
+        fields["step"] = self.step_index
+        fields["cells"] = self.cells
+        fields["trap_positions_um"] = self.world.trap_positions
+        fields["bead_positions_um"] = self.world.bead_positions
+        fields["goals"] = self._goals
+        fields["status"] = self._frozen_status
+        fields["free_goals"] = self._free_goals
+        fields["debris"] = debris
+        fields["assigned_this_step"] = assigned
+        return TaskSnapshot._from_frozen_dict(fields)
 
     def _result(
         self,
@@ -394,14 +457,9 @@ class OETTask:
         debris: np.ndarray,
         discs: np.ndarray | None,
     ) -> TaskStep:
-        present = self.status <= ARRIVED  # active and arrived beads hold their traps
-        canvas = self.occupancy.canvas(self.cells, self.types, present, discs)
-        goals = self.goal_cells[self.assigned]
-        maps, masks = self.occupancy.observe(canvas, self.cells, self.types, goals, present)
-        if self.status.any():  # some bead is no longer ACTIVE (= 0)
-            done = self.status != ACTIVE
-            masks[done] = 0
-            masks[done, 0] = 1
+        maps, masks, codes = self.occupancy.observe_all(
+            self.cells, self.types, self._goals, self.status, discs
+        )
         return TaskStep(
             maps=maps,
             action_mask=masks,
@@ -410,7 +468,8 @@ class OETTask:
             truncated=self.step_index >= self.config.max_steps,
             events=events,
             invalid_action=invalid,
-            snapshot=self._snapshot(assigned, goals, debris),
+            snapshot=self._snapshot(assigned, debris),
+            mask_codes=codes,
         )
 
 

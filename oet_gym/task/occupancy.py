@@ -30,7 +30,7 @@ N_CHANNELS = 3
 
 #: Value added to the occupancy canvas for blocked cells (padding, obstacles, wall
 #: margins, inflated impurities); footprint counts never reach it.
-BLOCKED = 1 << 20
+BLOCKED = _kernels.BLOCKED
 
 
 @dataclass
@@ -104,6 +104,14 @@ class OccupancyModel:
             self.own_stamp[t, rr[ok], cc[ok]] = 1
         self._own_mask = self.own_stamp > 0
         self._deltas = ACTION_DELTAS
+        #: Per type: the patch cells of the own footprint, padded, and their numbers.
+        own = [np.argwhere(self._own_mask[t]) for t in range(n_types)]
+        self._own_cells = np.zeros((n_types, max(max(len(o) for o in own), 1), 2), np.int64)
+        self._n_own = np.array([len(o) for o in own], dtype=np.int64)
+        for t, o in enumerate(own):
+            self._own_cells[t, : len(o)] = o
+        self._scratch = np.empty(self.canvas_shape, dtype=np.int32)
+        self._no_disc_masks = np.zeros((0, h, w), dtype=bool)
 
     def disc_masks(self, discs_um: np.ndarray) -> np.ndarray:
         """``(T, H, W)`` bool: free discs ``(x, y, radius)`` inflated by each type's radius."""
@@ -180,6 +188,56 @@ class OccupancyModel:
             masks,
         )
         return maps, masks
+
+    def observe_all(
+        self,
+        cells: np.ndarray,
+        types: np.ndarray,
+        goals: np.ndarray,
+        status: np.ndarray,
+        discs: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Observations of every bead from the bead status, in one compiled call.
+
+        The same as :meth:`canvas` with the active and arrived traps present, then
+        :meth:`observe` with them counted, then the mask "STOP only" for beads that are done.
+
+        Args:
+            cells: ``(N, 2)`` trap cells of all beads.
+            types: ``(N,)`` type indices.
+            goals: ``(N, 2)`` assigned goal cells.
+            status: ``(N,)`` bead status (``oet_gym.task.snapshot.ACTIVE`` …).
+            discs: Optional ``(T, H, W)`` bool from :meth:`disc_masks`.
+
+        Returns:
+            ``maps`` ``(N, 3, H, W)`` float32, ``action_mask`` ``(N, 9)`` int8 and the masks
+            as bits ``(N,)`` int64 (bit ``a`` set when action ``a`` is allowed).
+        """
+        h, w = self.grid_shape
+        n = len(cells)
+        maps = np.empty((n, N_CHANNELS, h, w), dtype=np.float32)
+        masks = np.empty((n, len(self._deltas)), dtype=np.int8)
+        codes = np.empty(n, dtype=np.int64)
+        _kernels.observe_all(
+            self._static_canvas,
+            self._no_disc_masks if discs is None else discs,
+            cells,
+            types,
+            goals,
+            status,
+            self._offsets,
+            self._n_offsets,
+            self._own_cells,
+            self._n_own,
+            self.pad_r,
+            self.pad_c,
+            self._deltas,
+            self._scratch,
+            maps,
+            masks,
+            codes,
+        )
+        return maps, masks, codes
 
 
 def project_to_patch(rel: np.ndarray, patch_shape: tuple[int, int]) -> np.ndarray:

@@ -89,6 +89,13 @@ class TaskSnapshot:
         obj.__dict__.update(fields)
         return obj
 
+    @classmethod
+    def _from_frozen_dict(cls, fields: dict[str, object]) -> TaskSnapshot:
+        """:meth:`_from_frozen` taking over the dict ``fields`` (every field, in order)."""
+        obj = object.__new__(cls)
+        object.__setattr__(obj, "__dict__", fields)
+        return obj
+
     def __eq__(self, other: object) -> bool:
         """Field-by-field equality (arrays compared by value)."""
         if not isinstance(other, TaskSnapshot):
