@@ -31,12 +31,10 @@ PARTS = [
     (OETTask, "step", "  task.step"),
     (OETTask, "_assign", "    goal assignment"),
     (OETTask, "_result", "    observations + snapshot"),
-    (OccupancyModel, "observe", "      observe (compiled)"),
-    (OccupancyModel, "canvas", "      occupancy canvas"),
+    (OccupancyModel, "observe_all", "      canvas + observe (compiled)"),
     (OETTask, "_snapshot", "      snapshot"),
     (KinematicBackend, "step", "    backend.step"),
-    (OETParallelEnv, "_observations", "  packing observations"),
-    (OETParallelEnv, "_infos", "  packing infos"),
+    (OETParallelEnv, "_pack", "  packing observations + infos"),
 ]
 TOTALS: collections.Counter = collections.Counter()
 

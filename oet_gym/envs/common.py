@@ -31,6 +31,42 @@ def observation_dict_space(config: OETConfig) -> spaces.Dict:
     )
 
 
+def _frozen(arr: np.ndarray) -> np.ndarray:
+    arr.setflags(write=False)
+    return arr
+
+
+#: Every action mask as a read-only int8 array, indexed by its bits (bit ``a`` = action
+#: ``a`` allowed; :attr:`oet_gym.task.core.TaskStep.mask_codes`). Observations share them.
+MASK_ARRAYS = tuple(
+    _frozen(np.array([(code >> a) & 1 for a in range(N_ACTIONS)], dtype=np.int8))
+    for code in range(1 << N_ACTIONS)
+)
+
+
+class CellArrays(dict):
+    """Read-only float32 ``(row, col)`` arrays by flat cell index ``row * cols + col``.
+
+    Made on first use and shared by every observation that names the cell.
+    """
+
+    def __init__(self, cols: int) -> None:
+        """An empty table for a grid of ``cols`` columns."""
+        super().__init__()
+        self.cols = cols
+        self.weights = np.array([cols, 1], dtype=np.int64)
+
+    def __missing__(self, key: int) -> np.ndarray:
+        """Make, keep and return the array of cell ``key``."""
+        arr = _frozen(np.array(divmod(key, self.cols), dtype=np.float32))
+        self[key] = arr
+        return arr
+
+    def keys_of(self, cells: np.ndarray) -> list[int]:
+        """Flat indices of ``(N, 2)`` cells, as a list."""
+        return (cells @ self.weights).tolist()
+
+
 _FAST_INT = (int, np.int64, np.int32)
 #: Render modes of every env adapter.
 RENDER_MODES = ("rgb_array", "ansi")

@@ -12,6 +12,8 @@ from pettingzoo import ParallelEnv
 from oet_gym.actions import N_ACTIONS
 from oet_gym.config import OETConfig
 from oet_gym.envs.common import (
+    MASK_ARRAYS,
+    CellArrays,
     build_task,
     check_action,
     observation_dict_space,
@@ -104,6 +106,9 @@ class OETParallelEnv(ParallelEnv):
         self.action_spaces = self._act_spaces
         self._np_random: np.random.Generator | None = None
         self._last: TaskStep | None = None
+        self._types = list(self.config.agent_types)
+        self._cell_arrays = CellArrays(self.config.grid_shape[1])
+        self._goal_keys: tuple[np.ndarray | None, list[int]] = (None, [])
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self, agent: AgentID) -> spaces.Space:
@@ -131,7 +136,7 @@ class OETParallelEnv(ParallelEnv):
         result = self.task.reset(self.np_random)
         self._last = result
         self.agents = list(self.possible_agents)
-        return self._observations(result, self.agents), self._infos(result, self.agents)
+        return self._pack(result, self.agents)
 
     def step(
         self, actions: dict[AgentID, Any]
@@ -164,19 +169,29 @@ class OETParallelEnv(ParallelEnv):
             i = index.get(agent)
             if i is None:
                 raise ValueError(f"unknown agent id {agent!r}; agents are {self.possible_agents}")
-            joint[i] = check_action(action, agent)
+            if type(action) is not int or not 0 <= action < N_ACTIONS:
+                action = check_action(action, agent)  # plain ints in range need no call
+            joint[i] = action
         acting = self.agents
         result = self.task.step(np.array(joint, dtype=np.int64), self.np_random)
         self._last = result
-        obs = self._observations(result, acting)
-        infos = self._infos(result, acting)
+        obs, infos = self._pack(result, acting)
         reward_list = result.rewards.tolist()
         terminated = result.terminated.tolist()
-        rewards = {a: reward_list[index[a]] for a in acting}
-        terminations = {a: terminated[index[a]] for a in acting}
-        truncations = {a: result.truncated and not terminations[a] for a in acting}
-        still = (result.snapshot.status == ACTIVE).tolist()
-        self.agents = [a for a in acting if still[index[a]] and not result.truncated]
+        truncated = result.truncated
+        rewards = {}
+        terminations = {}
+        truncations = {}
+        for a in acting:
+            i = index[a]
+            rewards[a] = reward_list[i]
+            terminations[a] = term = terminated[i]
+            truncations[a] = truncated and not term
+        if truncated:
+            self.agents = []
+        else:
+            status = result.snapshot.status.tolist()
+            self.agents = [a for a in acting if status[index[a]] == ACTIVE]
         return obs, rewards, terminations, truncations, infos
 
     def render(self) -> np.ndarray | str | None:
@@ -201,43 +216,45 @@ class OETParallelEnv(ParallelEnv):
         return None if self._last is None else self._last.snapshot
 
     # ------------------------------------------------------------------ packing
-    def _observations(
+    def _pack(
         self, result: TaskStep, agents: list[AgentID]
-    ) -> dict[AgentID, dict[str, Any]]:
-        snap = result.snapshot
-        # one conversion for all agents, then a row view per agent
-        position = list(snap.cells.astype(np.float32))
-        goal = list(snap.goals.astype(np.float32))
-        maps = list(result.maps)
-        masks = list(result.action_mask)
-        types = snap.agent_types.tolist()
-        out = {}
-        for a in agents:
-            i = self._index[a]
-            out[a] = {
-                "maps": maps[i],
-                "position": position[i],
-                "goal": goal[i],
-                "bead_type": types[i],
-                "action_mask": masks[i],
-            }
-        return out
+    ) -> tuple[dict[AgentID, dict[str, Any]], dict[AgentID, dict[str, Any]]]:
+        """Observations and infos of ``agents``.
 
-    def _infos(self, result: TaskStep, agents: list[AgentID]) -> dict[AgentID, dict[str, Any]]:
+        Maps are row views of the step's fresh array; positions, goals and masks are
+        read-only arrays shared between steps, agents, and observations and infos.
+        """
         snap = result.snapshot
-        masks = list(result.action_mask.copy())  # not the observation's arrays
+        cell_arrays = self._cell_arrays
+        positions = cell_arrays.keys_of(snap.cells)
+        if self._goal_keys[0] is not snap.goals:  # goals change only with the assignment
+            self._goal_keys = (snap.goals, cell_arrays.keys_of(snap.goals))
+        goals = self._goal_keys[1]
+        maps = list(result.maps)
+        masks = result.mask_codes.tolist()
         invalid = result.invalid_action.tolist()
         events = result.events
+        types = self._types
         index = self._index
-        return {
-            a: {
-                "event": events[index[a]],
-                "action_mask": masks[index[a]],
-                "invalid_action": invalid[index[a]],
+        obs = {}
+        infos = {}
+        for a in agents:
+            i = index[a]
+            mask = MASK_ARRAYS[masks[i]]
+            obs[a] = {
+                "maps": maps[i],
+                "position": cell_arrays[positions[i]],
+                "goal": cell_arrays[goals[i]],
+                "bead_type": types[i],
+                "action_mask": mask,
+            }
+            infos[a] = {
+                "event": events[i],
+                "action_mask": mask,
+                "invalid_action": invalid[i],
                 "snapshot": snap,
             }
-            for a in agents
-        }
+        return obs, infos
 
 
 def parallel_env(
