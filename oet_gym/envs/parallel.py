@@ -53,7 +53,9 @@ class OETParallelEnv(ParallelEnv):
     beads drawn with the type-pair footprint r_s); ``position`` and ``goal`` float32
     ``(row, col)``; ``bead_type`` ``Discrete(n_types)``; ``action_mask`` ``MultiBinary(9)``
     (1 = the move stays in the workspace and enters no occupied cell; STOP always 1). The
-    mask is also in ``infos[agent]["action_mask"]``.
+    mask is also in ``infos[agent]["action_mask"]`` (the same object). ``maps`` is a fresh
+    array every step; ``position``, ``goal`` and ``action_mask`` are read-only arrays shared
+    between steps and agents.
 
     ## Rewards
     Per agent and step: ``-step_cost + progress·(cells gained towards the goal)
