@@ -89,12 +89,12 @@ def register_policy(name: str, factory: Callable[..., Policy]) -> None:
 
 
 def make_policy(name_or_path: str, **kwargs: Any) -> Policy:
-    """Build a policy by registered name (``"greedy"``, ``"random"``, …).
+    """Build a policy by registered name (``"cbs"``, ``"ecbs"``, ``"pa"``, ``"greedy"``, …).
 
     Raises:
         ValueError: for an unknown name (the message lists the known ones).
     """
-    from oet_agents import baselines  # noqa: F401 - registers the built-in policies
+    from oet_agents import baselines, expert  # noqa: F401 - registers the built-in policies
 
     try:
         factory = _REGISTRY[name_or_path]
