@@ -146,7 +146,7 @@ class ExpertPolicy(BasePolicy):
             self._plan_goals = {}
             return
         self._plan = {b: np.asarray(p) for b, p in zip(active, result.plan.paths, strict=True)}
-        self._plan_goals = {b: tuple(int(v) for v in snapshot.goals[b]) for b in active}
+        self._plan_goals = {b: (int(snapshot.goals[b][0]), int(snapshot.goals[b][1])) for b in active}
 
     def _valid(self, snapshot: TaskSnapshot) -> bool:
         if not self._plan:

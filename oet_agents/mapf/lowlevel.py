@@ -74,34 +74,41 @@ class GridGraph:
         h, w = self.shape
         self.n_cells = h * w
         self.free_flat = free.reshape(-1).copy()
-        actions = range(1, 5) if connectivity == 4 else range(1, 9)
         self.n_actions = 5 if connectivity == 4 else 9
         self.diagonal_cost = diagonal_cost
-        rows, cols, costs = [], [], []
-        succ: list[list[tuple[int, float, int]]] = [[] for _ in range(self.n_cells)]
         #: nbr[u, a]: the cell action a leads to from u, or -1 (a = 0: the wait).
         self.nbr = np.full((self.n_cells, self.n_actions), -1, dtype=np.int64)
         self.nbr[:, 0] = np.arange(self.n_cells)
-        for a in actions:
+        rr, cc = np.divmod(np.arange(self.n_cells), w)
+        free_flat = free.reshape(-1)
+        for a in range(1, self.n_actions):
             dr, dc = (int(v) for v in ACTION_DELTAS[a])
-            cost = diagonal_cost if dr and dc else 1.0
-            for r in range(h):
-                rn = r + dr
-                if not 0 <= rn < h:
-                    continue
-                for c in range(w):
-                    cn = c + dc
-                    if 0 <= cn < w and free[rn, cn]:
-                        u, v = r * w + c, rn * w + cn
-                        succ[u].append((v, cost, a))
-                        self.nbr[u, a] = v
-                        rows.append(u)
-                        cols.append(v)
-                        costs.append(cost)
-        self.succ: list[tuple[tuple[int, float, int], ...]] = [tuple(s) for s in succ]
+            rn, cn = rr + dr, cc + dc
+            ok = (rn >= 0) & (rn < h) & (cn >= 0) & (cn < w)
+            v = np.where(ok, rn * w + cn, 0)
+            ok &= free_flat[v]
+            self.nbr[ok, a] = v[ok]
+        u, a = np.nonzero(self.nbr[:, 1:] >= 0)
+        a = a + 1
+        costs = self.move_costs(0.0)[a]
         # reversed graph: distances *to* a goal are distances *from* it on the transpose
-        self._reverse = csr_matrix((costs, (cols, rows)), shape=(self.n_cells, self.n_cells))
+        self._reverse = csr_matrix(
+            (costs, (self.nbr[u, a], u)), shape=(self.n_cells, self.n_cells)
+        )
         self._dist: dict[int, np.ndarray] = {}
+
+    @property
+    def succ(self) -> list[tuple[tuple[int, float, int], ...]]:
+        """Per cell its moves ``(next cell, cost, action)`` (for the readable reference)."""
+        costs = self.move_costs(0.0)
+        return [
+            tuple(
+                (int(self.nbr[u, a]), float(costs[a]), a)
+                for a in range(1, self.n_actions)
+                if self.nbr[u, a] >= 0
+            )
+            for u in range(self.n_cells)
+        ]
 
     def move_costs(self, wait_cost: float) -> np.ndarray:
         """Cost of each action index (0 = the wait)."""
