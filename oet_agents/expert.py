@@ -48,6 +48,7 @@ class ExpertPolicy(BasePolicy):
         w: float = 1.2,
         fallback: bool = True,
         debris_margin_um: float = 5.0,
+        safety_margin_um: float = 1.0,
         debug: bool = False,
         seed: int | None = None,
     ) -> None:
@@ -59,6 +60,10 @@ class ExpertPolicy(BasePolicy):
             w: ECBS suboptimality weight.
             fallback: Use the fallback chain when the method hits its limit.
             debris_margin_um: Extra inflation of debris when planning (drift per step).
+            safety_margin_um: Added to the safe distances when planning. The calibrated
+                r_s are quasi-static (traps brought together slowly); two traps moving in
+                parallel just outside r_s can still lose a bead on the physics backend
+                (seen for two 20 µm beads moving side by side 31.6 µm apart, r_s 31.0 µm).
             debug: Validate every plan with the independent validator.
             seed: Seed of the greedy fallback's generator.
         """
@@ -69,6 +74,9 @@ class ExpertPolicy(BasePolicy):
             raise ValueError(f"time_limit_s={time_limit_s!r} is invalid: allowed > 0")
         if not debris_margin_um >= 0:
             raise ValueError(f"debris_margin_um={debris_margin_um!r} is invalid: allowed >= 0")
+        if not safety_margin_um >= 0:
+            raise ValueError(f"safety_margin_um={safety_margin_um!r} is invalid: allowed >= 0")
+        self.safety_margin_um = float(safety_margin_um)
         self.method = method
         self.time_limit_s = float(time_limit_s)
         self.w = float(w)
@@ -117,7 +125,10 @@ class ExpertPolicy(BasePolicy):
     def _replan(self, snapshot: TaskSnapshot) -> None:
         active = [int(i) for i in np.flatnonzero(snapshot.status == ACTIVE)]
         problem = MAPFProblem.from_snapshot(
-            snapshot, agents=active, debris_margin_um=self.debris_margin_um
+            snapshot,
+            agents=active,
+            debris_margin_um=self.debris_margin_um,
+            safety_margin_um=self.safety_margin_um,
         )
         result = solve(
             problem,
@@ -129,7 +140,9 @@ class ExpertPolicy(BasePolicy):
         )
         if result.plan is None and self.debris_margin_um > 0 and len(snapshot.debris):
             # the margin may be what blocks: try once more on the bare debris
-            problem = MAPFProblem.from_snapshot(snapshot, agents=active)
+            problem = MAPFProblem.from_snapshot(
+                snapshot, agents=active, safety_margin_um=self.safety_margin_um
+            )
             result = solve(
                 problem,
                 self.method,  # type: ignore[arg-type]
@@ -146,7 +159,9 @@ class ExpertPolicy(BasePolicy):
             self._plan_goals = {}
             return
         self._plan = {b: np.asarray(p) for b, p in zip(active, result.plan.paths, strict=True)}
-        self._plan_goals = {b: (int(snapshot.goals[b][0]), int(snapshot.goals[b][1])) for b in active}
+        self._plan_goals = {
+            b: (int(snapshot.goals[b][0]), int(snapshot.goals[b][1])) for b in active
+        }
 
     def _valid(self, snapshot: TaskSnapshot) -> bool:
         if not self._plan:

@@ -68,20 +68,24 @@ def _move_table(radius: float, connectivity: int) -> dict[int, tuple[tuple[int, 
     comes closer than ``radius`` to it at some moment of the step.
     """
     reach = math.ceil(radius) + 2
-    actions = range(5) if connectivity == 4 else range(9)
+    actions = np.arange(5 if connectivity == 4 else 9)
+    span = np.arange(-reach, reach + 1, dtype=np.float64)
+    dr, dc, b = np.meshgrid(span, span, actions, indexing="ij")
+    dr, dc, b = dr.reshape(-1), dc.reshape(-1), b.reshape(-1)
+    db = ACTION_DELTAS[b].astype(np.float64)
     out: dict[int, tuple[tuple[int, int, int], ...]] = {}
-    for a in actions:
-        da = ACTION_DELTAS[a]
-        rows = []
-        for dr in range(-reach, reach + 1):
-            for dc in range(-reach, reach + 1):
-                for b in actions:
-                    db = ACTION_DELTAS[b]
-                    vx, vy = float(db[1] - da[1]), float(db[0] - da[0])
-                    d2 = _swept_d2(float(dc), float(dr), vx, vy)
-                    if d2 < radius * radius:
-                        rows.append((dr, dc, b))
-        out[a] = tuple(rows)
+    for a in actions.tolist():
+        da = ACTION_DELTAS[a].astype(np.float64)
+        d2 = _swept_d2(dc, dr, db[:, 1] - da[1], db[:, 0] - da[0])
+        hit = np.flatnonzero(d2 < radius * radius)
+        out[a] = tuple(
+            zip(
+                dr[hit].astype(int).tolist(),
+                dc[hit].astype(int).tolist(),
+                b[hit].tolist(),
+                strict=True,
+            )
+        )
     return out
 
 

@@ -150,6 +150,7 @@ class MAPFProblem:
         agents: list[int] | None = None,
         debris_margin_um: float = 0.0,
         diagonal_cost: float = 1.0,
+        safety_margin_um: float = 0.0,
     ) -> MAPFProblem:
         """The OET planning problem of a :class:`~oet_gym.task.snapshot.TaskSnapshot`.
 
@@ -162,6 +163,10 @@ class MAPFProblem:
                 so the sum of costs is the sum of the beads' arrival times; √2 for
                 Euclidean path length (optimal CBS is much slower on it: the costs of
                 the alternatives spread over many close values).
+            safety_margin_um: Added to r_s between the planned beads (and to the
+                footprints of arrived beads): traps keep this much more than the
+                calibrated distance apart; a pair whose starts or goals are already
+                closer keeps the bare r_s.
         """
         from oet_gym.task.snapshot import ACTIVE, ARRIVED
 
@@ -190,10 +195,20 @@ class MAPFProblem:
                 r0, c0 = snapshot.cells[b]
                 d2 = (rr - r0) ** 2 + (cc - c0) ** 2
                 for t in range(n_types):
-                    limit = snapshot.safe_distances[t, snapshot.agent_types[b]] / cell
+                    limit = (
+                        snapshot.safe_distances[t, snapshot.agent_types[b]] + safety_margin_um
+                    ) / cell
                     blocked[t] |= d2 < limit * limit
         types = snapshot.agent_types[idx]
-        radius = snapshot.safe_distances[types[:, None], types[None, :]] / cell
+        base = snapshot.safe_distances[types[:, None], types[None, :]] / cell
+        radius = base + safety_margin_um / cell
+        if safety_margin_um > 0 and len(idx) > 1:
+            # a pair whose starts or goals already sit inside the margin keeps the bare r_s
+            for cells in (snapshot.cells[idx], snapshot.goals[idx]):
+                d = cells[:, None, :] - cells[None, :, :]
+                d2 = (d * d).sum(-1)
+                tight = d2 < radius * radius
+                radius = np.where(tight, base, radius)
         return cls(
             free=~blocked,
             kinds=types,

@@ -1,8 +1,11 @@
 """One entry point for the solvers, with time limits and the documented fallback chain.
 
 ``solve(problem, "cbs")`` runs optimal CBS; if it stops on its time or node limit, ECBS
-(weight ``w``) gets the remaining time, then prioritized planning. The result names the
-solver that produced the plan, the proven suboptimality bound, and every attempt.
+(weight ``w``) runs, then prioritized planning. With fallbacks the budget is shared:
+each solver of the chain may use at most ``SHARE`` of the time still left (CBS 60 %,
+then ECBS 75 % of the rest, PA all of what remains), so a fallback always has time. The
+result names the solver that produced the plan, the proven suboptimality bound, and every
+attempt.
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ Method = Literal["cbs", "ecbs", "pa"]
 SOLVERS: tuple[str, ...] = ("cbs", "ecbs", "pa")
 #: What runs after a solver stops on a limit.
 FALLBACKS: dict[str, tuple[str, ...]] = {"cbs": ("ecbs", "pa"), "ecbs": ("pa",), "pa": ()}
+#: Share of the remaining budget a solver may use when solvers follow it in the chain.
+SHARE: dict[str, float] = {"cbs": 0.6, "ecbs": 0.75, "pa": 1.0}
 
 
 def solve(
@@ -61,11 +66,11 @@ def solve(
     ctx = SolverContext(problem)
     attempts = []
     result: PlanResult | None = None
-    for name in chain:
+    for k, name in enumerate(chain):
         left = time_limit_s - (time.monotonic() - t0)
         if left <= 0 and result is not None:
             break
-        left = max(left, 1e-3)
+        left = max(left, 1e-3) * (SHARE[name] if k < len(chain) - 1 else 1.0)
         if name == "cbs":
             result = solve_cbs(problem, time_limit_s=left, node_limit=node_limit, context=ctx)
         elif name == "ecbs":
