@@ -70,8 +70,8 @@ def _move_table(radius: float, connectivity: int) -> dict[int, tuple[tuple[int, 
     reach = math.ceil(radius) + 2
     actions = np.arange(5 if connectivity == 4 else 9)
     span = np.arange(-reach, reach + 1, dtype=np.float64)
-    dr, dc, b = np.meshgrid(span, span, actions, indexing="ij")
-    dr, dc, b = dr.reshape(-1), dc.reshape(-1), b.reshape(-1)
+    grid = np.meshgrid(span, span, actions, indexing="ij")
+    dr, dc, b = (g.reshape(-1) for g in grid)
     db = ACTION_DELTAS[b].astype(np.float64)
     out: dict[int, tuple[tuple[int, int, int], ...]] = {}
     for a in actions.tolist():

@@ -88,12 +88,12 @@ class GridGraph:
             v = np.where(ok, rn * w + cn, 0)
             ok &= free_flat[v]
             self.nbr[ok, a] = v[ok]
-        u, a = np.nonzero(self.nbr[:, 1:] >= 0)
-        a = a + 1
-        costs = self.move_costs(0.0)[a]
+        src, a0 = np.nonzero(self.nbr[:, 1:] >= 0)
+        act = a0 + 1
+        costs = self.move_costs(0.0)[act]
         # reversed graph: distances *to* a goal are distances *from* it on the transpose
         self._reverse = csr_matrix(
-            (costs, (self.nbr[u, a], u)), shape=(self.n_cells, self.n_cells)
+            (costs, (self.nbr[src, act], src)), shape=(self.n_cells, self.n_cells)
         )
         self._dist: dict[int, np.ndarray] = {}
 
