@@ -72,11 +72,11 @@ def main() -> None:
     env.reset(seed=0)
     TOTALS.clear()
     steps = 0
-    for actions in plan:
-        if actions is None:
+    for planned in plan:
+        if planned is None:
             env.reset()
         else:
-            env.step(actions)
+            env.step(planned)
             steps += 1
     for _, _, label in PARTS:
         print(f"{label:32s} {TOTALS[label] / steps * 1e6:8.1f} µs per step")
