@@ -11,6 +11,9 @@ plans again from the snapshot when it is not:
 * debris (impurities, failed beads) now covers a cell the plan still has to visit, or
   comes within half of ``debris_margin_um`` of the next one.
 
+A bead whose goal is under debris right now plans to hold its cell, and the expert plans
+again at the next step.
+
 Plans keep ``debris_margin_um`` (default 5 µm, two steps of the fastest default drift of
 5 µm/s over a 0.5 s period) clear of debris, so a plan survives a few steps of drift.
 
@@ -23,6 +26,7 @@ it runs unchanged on the simulator and the rig.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -130,6 +134,7 @@ class ExpertPolicy(BasePolicy):
             debris_margin_um=self.debris_margin_um,
             safety_margin_um=self.safety_margin_um,
         )
+        problem = _hold_blocked_goals(problem)
         result = solve(
             problem,
             self.method,  # type: ignore[arg-type]
@@ -143,6 +148,7 @@ class ExpertPolicy(BasePolicy):
             problem = MAPFProblem.from_snapshot(
                 snapshot, agents=active, safety_margin_um=self.safety_margin_um
             )
+            problem = _hold_blocked_goals(problem)
             result = solve(
                 problem,
                 self.method,  # type: ignore[arg-type]
@@ -202,6 +208,20 @@ class ExpertPolicy(BasePolicy):
             if now[t, rest[:, 0], rest[:, 1]].any() or soon[t, rest[0, 0], rest[0, 1]]:
                 return False
         return True
+
+
+def _hold_blocked_goals(problem: MAPFProblem) -> MAPFProblem:
+    """Beads whose goal debris covers right now plan to hold their cell instead.
+
+    The goal differs from the snapshot's, so the expert plans again at the next step,
+    when the debris may have drifted off.
+    """
+    kinds, goals = problem.kinds, problem.goals
+    blocked = ~problem.free[kinds, goals[:, 0], goals[:, 1]]
+    if not blocked.any():
+        return problem
+    new_goals = np.where(blocked[:, None], problem.starts, goals)
+    return dataclasses.replace(problem, goals=new_goals)
 
 
 def _factory(method: str) -> Any:

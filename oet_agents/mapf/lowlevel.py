@@ -46,6 +46,7 @@ __all__ = [
 ]
 
 N_MOVES = 9
+_LENGTHS = np.array([0.0, 1.0, 1.0, 1.0, 1.0] + [math.sqrt(2.0)] * 4)
 
 
 def move_key(cell: int, action: int) -> int:
@@ -96,6 +97,8 @@ class GridGraph:
             (costs, (self.nbr[src, act], src)), shape=(self.n_cells, self.n_cells)
         )
         self._dist: dict[int, np.ndarray] = {}
+        self._octile: dict[int, np.ndarray] = {}
+        self._rows, self._cols = rr.astype(np.float64), cc.astype(np.float64)
 
     @property
     def succ(self) -> list[tuple[tuple[int, float, int], ...]]:
@@ -114,6 +117,21 @@ class GridGraph:
         """Cost of each action index (0 = the wait)."""
         out = np.array([wait_cost, 1.0, 1.0, 1.0, 1.0] + [self.diagonal_cost] * 4)
         return out[: self.n_actions]
+
+    def move_lengths(self) -> np.ndarray:
+        """Euclidean length of each action index, in cells (the last tie-break)."""
+        return _LENGTHS[: self.n_actions]
+
+    def octile_to(self, goal: int) -> np.ndarray:
+        """Octile distance (√2 per diagonal) from every cell to ``goal``, obstacles ignored."""
+        d = self._octile.get(goal)
+        if d is None:
+            gr, gc = divmod(goal, self.shape[1])
+            dr = np.abs(self._rows - gr)
+            dc = np.abs(self._cols - gc)
+            d = np.maximum(dr, dc) + (math.sqrt(2.0) - 1.0) * np.minimum(dr, dc)
+            self._octile[goal] = d
+        return d
 
     def distances_to(self, goal: int) -> np.ndarray:
         """Cost of the cheapest static path from every cell to ``goal`` (inf if none)."""
@@ -242,7 +260,8 @@ def search(
     """Space-time A* (``w == 1``) or focal search (``w > 1``) from ``start`` to ``goal``.
 
     Optimal for the cost model when ``w == 1`` (ties broken by fewer CAT conflicts, then
-    deeper nodes); cost within ``w`` of optimal otherwise. The compiled search checks no
+    by the shorter Euclidean estimate — length so far plus octile distance to the goal —
+    then deeper nodes); cost within ``w`` of optimal otherwise. The compiled search checks no
     clock: the deadline is checked before it starts, and ``node_limit`` bounds one call.
 
     Args:
@@ -281,7 +300,9 @@ def search(
     status, cells, cost, lb, conflicts, expanded = search_kernel(
         graph.nbr,
         graph.move_costs(wait_cost),
+        graph.move_lengths(),
         hv,
+        graph.octile_to(goal),
         start,
         goal,
         layers.vertex,
@@ -336,19 +357,29 @@ def search_reference(  # noqa: C901 - one loop, the readable definition
     pc = len(cat_rows) - 1 if cat_rows else -1
     collapse = max(pv, pe, pc, goal_last + 1, 0)
     costs = graph.move_costs(wait_cost)
-    succ = [((u, float(costs[0])), *((v, c) for v, c, _ in s)) for u, s in enumerate(graph.succ)]
+    lengths = graph.move_lengths()
+    succ = [
+        ((u, float(costs[0]), 0.0), *((v, c, float(lengths[a])) for v, c, a in s))
+        for u, s in enumerate(graph.succ)
+    ]
+    he = graph.octile_to(goal).tolist()
     goal_block = goal_last if terminal_goal else -1
     inf = math.inf
-    # nodes: (cell, t, g, conflicts, parent)
-    nodes: list[tuple[int, int, float, int, int]] = [(start, 0, 0.0, 0, -1)]
-    best: dict[int, tuple[float, int]] = {start: (0.0, 0)}  # key t * nc + cell (t collapsed)
+    # nodes: (cell, t, g, conflicts, parent, euclidean length)
+    nodes: list[tuple[int, int, float, int, int, float]] = [(start, 0, 0.0, 0, -1, 0.0)]
+    # key t * nc + cell (t collapsed) -> (g, conflicts, length)
+    best: dict[int, tuple[float, int, float]] = {start: (0.0, 0, 0.0)}
     h0 = hv[start]
     focal = w > 1.0
     expanded = 0
     push, pop = heapq.heappush, heapq.heappop
-    # plain A*: heap of (f, conflicts, -t, id); focal: (conflicts, f, -t, id) plus the heap
-    # of every open f (for f_min) and the heap of nodes above the focal bound
-    heap: list[tuple[float, float, int, int]] = [(0, h0, 0, 0) if focal else (h0, 0, 0, 0)]
+    # plain A*: heap of (f, conflicts, e, -t, id); focal: (conflicts, f, e, -t, id), where e
+    # is the Euclidean length so far plus the octile distance to the goal; plus the heap of
+    # every open f (for f_min) and the heap of nodes above the focal bound
+    e0 = he[start]
+    heap: list[tuple[float, float, float, int, int]] = [
+        (0, h0, e0, 0, 0) if focal else (h0, 0, e0, 0, 0)
+    ]
     fheap: list[tuple[float, int]] = [(h0, 0)]
     wait_heap: list[tuple[float, int]] = []
     closed = [False]
@@ -367,18 +398,18 @@ def search_reference(  # noqa: C901 - one loop, the readable definition
                     f, k = pop(wait_heap)
                     if not closed[k]:
                         nd = nodes[k]
-                        push(heap, (nd[3], f, -nd[1], k))
+                        push(heap, (nd[3], f, nd[5] + he[nd[0]], -nd[1], k))
             if not heap:
                 break
-            _, f, _, node = pop(heap)
+            _, f, _, _, node = pop(heap)
             if closed[node]:
                 continue
             closed[node] = True
         else:
             if not heap:
                 break
-            f, _, _, node = pop(heap)
-        cell, t, g, c0, _ = nodes[node]
+            f, _, _, _, node = pop(heap)
+        cell, t, g, c0, _, l0 = nodes[node]
         if cell == goal and t > goal_last:
             cells = []
             k = node
@@ -390,7 +421,10 @@ def search_reference(  # noqa: C901 - one loop, the readable definition
             lb = f_min if focal else f
             return SingleResult(cells, g, min(lb, g), c0, expanded)
         bg = best.get((t if t < collapse else collapse) * nc + cell)
-        if bg is not None and (bg[0] < g - 1e-9 or (bg[0] <= g + 1e-9 and bg[1] < c0)):
+        if bg is not None and (
+            bg[0] < g - 1e-9
+            or (bg[0] <= g + 1e-9 and (bg[1] < c0 or (bg[1] == c0 and bg[2] < l0 - 1e-9)))
+        ):
             continue  # a better copy of this state was expanded
         expanded += 1
         if expanded % _CHECK_EVERY == 0:
@@ -404,7 +438,7 @@ def search_reference(  # noqa: C901 - one loop, the readable definition
         elay = edge[t if t < pe else pe] if use_edge else None
         clay = cat_rows[t1 if t1 < pc else pc] if cat_rows else None
         base = cell * nc
-        for v, cost in succ[cell]:
+        for v, cost, length in succ[cell]:
             if vlay is not None and v in vlay:
                 continue
             if elay is not None and base + v in elay:
@@ -417,22 +451,28 @@ def search_reference(  # noqa: C901 - one loop, the readable definition
             g1 = g + cost
             c1 = c0 + clay[v] if clay is not None else c0
             k1 = kbase + v
+            l1 = l0 + length
             prev = best.get(k1)
             if prev is not None and (
-                prev[0] < g1 - 1e-9 or (prev[0] <= g1 + 1e-9 and prev[1] <= c1)
+                prev[0] < g1 - 1e-9
+                or (
+                    prev[0] <= g1 + 1e-9
+                    and (prev[1] < c1 or (prev[1] == c1 and prev[2] <= l1 + 1e-9))
+                )
             ):
                 continue
-            best[k1] = (g1, c1)
+            best[k1] = (g1, c1, l1)
             idx = len(nodes)
-            nodes.append((v, t1, g1, c1, node))
+            nodes.append((v, t1, g1, c1, node, l1))
+            e1 = l1 + he[v]
             f1 = g1 + hv1
             if focal:
                 closed.append(False)
                 push(fheap, (f1, idx))
                 if f1 <= bound:
-                    push(heap, (c1, f1, -t1, idx))
+                    push(heap, (c1, f1, e1, -t1, idx))
                 else:
                     push(wait_heap, (f1, idx))
             else:
-                push(heap, (f1, c1, -t1, idx))
+                push(heap, (f1, c1, e1, -t1, idx))
     return None

@@ -163,8 +163,8 @@ class MAPFProblem:
                 so the sum of costs is the sum of the beads' arrival times; √2 for
                 Euclidean path length (optimal CBS is much slower on it: the costs of
                 the alternatives spread over many close values).
-            safety_margin_um: Added to r_s between the planned beads (and to the
-                footprints of arrived beads): traps keep this much more than the
+            safety_margin_um: Added to r_s between the planned beads (not to the
+                footprints of arrived beads): moving traps keep this much more than the
                 calibrated distance apart; a pair whose starts or goals are already
                 closer keeps the bare r_s.
         """
@@ -195,9 +195,7 @@ class MAPFProblem:
                 r0, c0 = snapshot.cells[b]
                 d2 = (rr - r0) ** 2 + (cc - c0) ** 2
                 for t in range(n_types):
-                    limit = (
-                        snapshot.safe_distances[t, snapshot.agent_types[b]] + safety_margin_um
-                    ) / cell
+                    limit = snapshot.safe_distances[t, snapshot.agent_types[b]] / cell
                     blocked[t] |= d2 < limit * limit
         types = snapshot.agent_types[idx]
         base = snapshot.safe_distances[types[:, None], types[None, :]] / cell
