@@ -8,7 +8,6 @@ from oet_agents import make_policy, run_episode
 from oet_agents.expert import ExpertPolicy
 from oet_agents.mapf import MAPFProblem, solve, validate_plan
 from oet_gym.task.snapshot import ARRIVED
-
 from tests.conftest import SMALL
 
 
