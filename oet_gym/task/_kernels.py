@@ -173,7 +173,9 @@ def observe_all(
         mask_codes: ``(N,)`` int64 output: each mask as bits (bit ``a`` = action ``a``).
     """
     n = cells.shape[0]
-    canvas[:] = static_canvas
+    flat, static_flat = canvas.reshape(-1), static_canvas.reshape(-1)  # both C-contiguous
+    for k in range(flat.shape[0]):
+        flat[k] = static_flat[k]
     h, w = maps.shape[2], maps.shape[3]
     ch, cw = h // 2, w // 2
     if discs.shape[0]:
