@@ -212,8 +212,32 @@ def warm_up() -> None:
     vforb = np.zeros((1, 2), dtype=np.bool_)
     eforb = np.zeros((1, 1, 1), dtype=np.bool_)
     cat = np.zeros((1, 1), dtype=np.int64)
+    cat_kernel(np.zeros((1, 1, 2), dtype=np.int64), np.ones(1), 2, 1)
     for w in (1.0, 1.5):
         search_kernel(
             nbr, mcost, mcost, hv, he, 0, 1, vforb, eforb, False, cat, False, -1, -1, w, 10
         )
     _WARM = True
+
+
+@numba.njit(cache=True)
+def cat_kernel(positions: np.ndarray, radii: np.ndarray, h: int, w: int) -> np.ndarray:
+    """``(L, h * w)`` counts of the footprints (radius ``radii[k]``) of ``positions[k, t]``."""
+    m, length = positions.shape[0], positions.shape[1]
+    out = np.zeros((length, h * w), dtype=np.int64)
+    for k in range(m):
+        r = radii[k]
+        r2 = r * r
+        reach = int(np.ceil(r))
+        for t in range(length):
+            pr, pc = positions[k, t, 0], positions[k, t, 1]
+            for dr in range(-reach, reach + 1):
+                rr = pr + dr
+                if rr < 0 or rr >= h:
+                    continue
+                for dc in range(-reach, reach + 1):
+                    cc = pc + dc
+                    if cc < 0 or cc >= w or dr * dr + dc * dc >= r2:
+                        continue
+                    out[t, rr * w + cc] += 1
+    return out

@@ -29,10 +29,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from oet_agents.mapf._kernel import warm_up
+from oet_agents.mapf._kernel import cat_kernel, warm_up
 from oet_agents.mapf.geometry import (
     VERTEX,
-    cat_layers,
     conflicting_moves,
     find_conflicts,
     mid_step_moves,
@@ -114,10 +113,11 @@ class SolverContext:
         known = [j for j in others if pos[j] is not None]
         if known:
             length = max(len(pos[j]) for j in known)  # type: ignore[arg-type]
-            cat = cat_layers(
-                pad_positions([pos[j] for j in known], length),  # type: ignore[misc]
-                problem.radius[i, known],
-                self.shape,
+            cat = cat_kernel(
+                pad_positions([pos[j] for j in known], length).astype(np.int64),  # type: ignore[misc]
+                np.ascontiguousarray(problem.radius[i, known]),
+                self.shape[0],
+                self.shape[1],
             )
         res = search(
             graph,
