@@ -78,14 +78,35 @@ SPARSE = dict(bead_counts=(1, 1, 1), grid_shape=(32, 32), backend="kinematic")
 
 
 def test_max_cycles():
+    # max_cycles_test resets without a seed and samples random actions: with a random
+    # layout a bead could arrive or fail within its 4 steps and end the episode early.
+    # Seed 10 puts the three beads ≥ 13 cells apart and ≥ 7 moves from their goals, so
+    # no 4 moves can end the episode early (checked below).
+    fixed = 10
+    probe = oet_gym.parallel_env(**SPARSE)
+    _, infos = probe.reset(seed=fixed)
+    snap = next(iter(infos.values()))["snapshot"]
+    gaps = np.hypot(*(snap.cells[:, None] - snap.cells[None]).transpose(2, 0, 1))
+    assert np.sort(gaps, axis=None)[len(gaps)] > 12
+    assert np.abs(snap.cells - snap.goals).max(1).min() > 6
+
+    def seeded(env):
+        reset = env.reset
+
+        def reset_seeded(seed=None, options=None):
+            return reset(seed=fixed if seed is None else seed, options=options)
+
+        env.reset = reset_seeded
+        return env
+
     class Mod:
         @staticmethod
         def parallel_env(max_cycles):
-            return oet_gym.parallel_env(**SPARSE, max_steps=max_cycles)
+            return seeded(oet_gym.parallel_env(**SPARSE, max_steps=max_cycles))
 
         @staticmethod
         def env(max_cycles):
-            return oet_gym.env(**SPARSE, max_steps=max_cycles)
+            return seeded(oet_gym.env(**SPARSE, max_steps=max_cycles))
 
     max_cycles_test(Mod)
 
