@@ -145,8 +145,11 @@ def _agent_options(problem: MAPFProblem, i: int, cell, done: bool):  # type: ign
     free = problem.free[problem.kinds[i]]
     goal = tuple(int(v) for v in problem.goals[i])
     out = []
-    if not problem.terminal_goals and cell == goal:
-        out.append((cell, 0.0, True))  # the final arrival: rest here for good, for free
+    if cell == goal:
+        # the final arrival: rest here for good, for free (in terminal mode this state is
+        # only the start, when it is the goal: the agent may also leave and come back,
+        # as the solvers and the validator allow)
+        out.append((cell, 0.0, True))
     for dr, dc in deltas(problem.connectivity):
         r, c = cell[0] + dr, cell[1] + dc
         if not (0 <= r < h and 0 <= c < w):
@@ -194,7 +197,8 @@ def brute_force(problem: MAPFProblem, max_states: int = 2_000_000) -> tuple[floa
     ``None`` if no plan exists (the finite joint state space is exhausted). Agents that
     finished rest at their goal for good; an unfinished agent pays for every move and wait.
     In terminal-goal mode an agent finishes the moment it reaches its goal; in classic mode
-    it may finish at any time it stands on its goal (or pass it and come back later).
+    it may finish at any time it stands on its goal (or pass it and come back later). An
+    agent that starts on its goal may stay (cost 0) or leave and come back, in both modes.
     """
     n = problem.n_agents
     dist = [
@@ -207,7 +211,7 @@ def brute_force(problem: MAPFProblem, max_states: int = 2_000_000) -> tuple[floa
         for i in range(n)
     ]
     cells0 = tuple(tuple(int(v) for v in problem.starts[i]) for i in range(n))
-    done0 = tuple(problem.terminal_goals and cells0[i] == tuple(problem.goals[i]) for i in range(n))
+    done0 = (False,) * n
 
     def h(cells, done) -> float:  # type: ignore[no-untyped-def]
         return sum(0.0 if done[i] else dist[i][cells[i]] for i in range(n))

@@ -336,11 +336,8 @@ def test_validator_rejects_conflicts(room):
     line = MAPFProblem.classic(np.ones((1, 2), bool), [(0, 0), (0, 1)], [(0, 1), (0, 0)])
     _bad(line, [[(0, 0), (0, 1)], [(0, 1), (0, 0)]], "closer than")
     # the same cell at the same time
-    _bad(
-        room,
-        [[(0, 0), (1, 0), (2, 0), (2, 1), (2, 2), (2, 3)], [(2, 0), (2, 0), (2, 0)]],
-        "not at its goal",
-    )
+    a = [(0, 0), (1, 0), (2, 0), (2, 1), (2, 2), (1, 2), (0, 2), (0, 3)]
+    _bad(room, [a, [(2, 0), (2, 0), *VALID[1]]], "closer than")  # both on (2, 0) at t=2
     meet = MAPFProblem.classic(np.ones((3, 3), bool), [(0, 1), (1, 0)], [(2, 1), (1, 2)])
     _bad(meet, [[(0, 1), (1, 1), (2, 1)], [(1, 0), (1, 1), (1, 2)]], "closer than")
     # crossing diagonals in one 2×2 block

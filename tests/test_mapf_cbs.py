@@ -84,6 +84,29 @@ def test_terminal_goals_may_not_be_passed():
     assert not solve_pa(terminal).solved
 
 
+def test_terminal_agent_starting_on_its_goal_may_step_aside():
+    # a starts on its goal in b's way: it steps into the bay and back (the solvers and the
+    # validator count the start as no arrival; the brute force follows them)
+    f, s, g = world("@.@@\nba.B", "@.@@\n.A..")
+    assert tuple(s[0]) == tuple(g[0])
+    terminal = MAPFProblem(
+        free=f[None],
+        kinds=[0, 0],
+        starts=s,
+        goals=g,
+        radius=np.full((2, 2), 0.5),
+        connectivity=4,
+        diagonal_cost=1.0,
+        terminal_goals=True,
+    )
+    cost, plan = brute_force(terminal)
+    assert cost == pytest.approx(5.0)
+    validate_plan(terminal, plan)
+    result = solve_cbs(terminal)
+    assert result.solved and result.sum_of_costs == pytest.approx(5.0)
+    validate_plan(terminal, result.plan)
+
+
 # ---------------------------------------------------------------------------- CBS == optimum
 CASES = {
     # name: (generator(rng), instances)
