@@ -638,13 +638,6 @@ def test_compiled_low_level_agrees_with_the_reference():
     assert found > 300
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="search_reference maps a forbidden move that does not exist (nbr == -1: off the "
-    "grid or into an obstacle) to the key u*n_cells - 1, which is the real move "
-    "(u-1) → (n_cells-1) when those cells are neighbours, so it forbids that move; the "
-    "compiled kernel ignores it",
-)
 def test_reference_ignores_forbidden_moves_that_do_not_exist():
     graph = GridGraph(np.ones((1, 2), bool), 4, 1.0)
     # forbid RIGHT (action 4) out of cell 1 at t=0: there is no such move (off the grid)

@@ -347,7 +347,11 @@ def search_reference(  # noqa: C901 - one loop, the readable definition
         return None
     vertex = [set(np.flatnonzero(row).tolist()) for row in layers.vertex]
     edge = [
-        {u * nc + int(graph.nbr[u, a]) for u, a in zip(*np.nonzero(lay), strict=True)}
+        {
+            u * nc + int(graph.nbr[u, a])
+            for u, a in zip(*np.nonzero(lay), strict=True)
+            if graph.nbr[u, a] >= 0  # a forbidden move that does not exist forbids nothing
+        }
         for lay in (layers.edge if layers.edge is not None else np.zeros((1, 1, 1), bool))
     ]
     pv, pe = len(vertex) - 1, len(edge) - 1
