@@ -18,6 +18,8 @@ print("OET-v0 maps", obs["maps"].shape, "events", info["events"])
 par = oet_gym.parallel_env(backend="kinematic", bead_counts=(3, 3, 3), max_steps=80)
 metrics = run_episode(par, make_policy("greedy"), seed=0)
 print("greedy:", metrics.summary())
+metrics = run_episode(par, make_policy("cbs"), seed=0)  # the planning expert
+print("cbs:   ", metrics.summary())
 
 # The same loop by hand, on the physics backend.
 par = oet_gym.parallel_env(bead_counts=(2, 2, 2), max_steps=20)

@@ -199,7 +199,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument(
         "--backend", default="physics", choices=["physics", "kinematic"], help="world model"
     )
-    demo.add_argument("--policy", default="greedy", help="policy name (default: greedy)")
+    demo.add_argument(
+        "--policy", default="cbs", help="policy name (default: cbs, the planning expert)"
+    )
     demo.add_argument("--seed", type=int, default=0, help="episode seed")
     demo.add_argument("--max-steps", type=int, default=120, help="step limit")
     demo.add_argument("--speed", type=float, default=2.0, help="animation speed-up over real time")
