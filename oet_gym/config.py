@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import typing
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -341,9 +342,14 @@ class OETConfig:
         rewards: Reward weights.
         max_steps: Step limit (truncation).
         backend: ``"physics"`` (overdamped beads in ring traps) or ``"kinematic"``.
-        pattern: Goal pattern: ``"random"`` or a name from :mod:`oet_gym.patterns`.
+        pattern: Goal pattern: ``"random"``, a name from :mod:`oet_gym.patterns`
+            (``ring``, ``crossing``, ``pinwheel``, ``lobule``, ``vascular``) or the path of a
+            ``.json`` / ``.png`` pattern file (relative to the working directory; see
+            ``docs/patterns.md``). Named patterns check the bead counts, files are read and
+            validated when the config is built. ``crossing`` and JSON files with ``starts``
+            fix the starts too.
         starts_um: Explicit start positions ``((x, y), ...)`` in µm, one per bead in agent
-            order (type by type), or None for random starts.
+            order (type by type), or None for random starts (or the pattern's starts).
         goals_um: Explicit goal positions, like ``starts_um``; overrides ``pattern``.
         obstacle_cells: Static blocked cells ``((row, col), ...)``.
         arrival_tolerance_um: A bead has arrived when its trap is on the goal cell and the
@@ -411,10 +417,14 @@ class OETConfig:
         _check_number("max_steps", self.max_steps, 1, 1_000_000, integer=True)
         if self.backend not in typing.get_args(BackendName):
             _fail("backend", self.backend, "'physics' or 'kinematic'")
-        from oet_gym.patterns import PATTERNS
+        from oet_gym.patterns import PATTERNS, is_pattern_file
 
-        if not isinstance(self.pattern, str) or self.pattern not in PATTERNS:
-            _fail("pattern", self.pattern, f"one of {sorted(PATTERNS)}")
+        if isinstance(self.pattern, os.PathLike):
+            object.__setattr__(self, "pattern", os.fspath(self.pattern))
+        if not isinstance(self.pattern, str) or not (
+            self.pattern in PATTERNS or is_pattern_file(self.pattern)
+        ):
+            _fail("pattern", self.pattern, f"one of {sorted(PATTERNS)} or a .json/.png file path")
         self._check_positions("starts_um", self.starts_um)
         self._check_positions("goals_um", self.goals_um)
         rows, cols = self.grid_shape
@@ -434,6 +444,9 @@ class OETConfig:
                 )
         _check_number("arrival_tolerance_um", self.arrival_tolerance_um, 0.0, 1000.0, lo_open=True)
         self._check_capacity()
+        from oet_gym.patterns import check_pattern
+
+        check_pattern(self)  # a named pattern's counts; a file read and validated
 
     def _check_safe_distances(self) -> None:
         spec = self.safe_distances

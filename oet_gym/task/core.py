@@ -38,7 +38,7 @@ import numpy as np
 from oet_gym.actions import ACTION_DELTAS, N_ACTIONS
 from oet_gym.backends.base import Backend, BackendState
 from oet_gym.config import OETConfig
-from oet_gym.patterns import PatternContext, get_pattern
+from oet_gym.patterns import PatternContext, get_pattern, validate_layout
 from oet_gym.safe_distance import resolve_safe_distances
 from oet_gym.task import _kernels
 from oet_gym.task.assignment import assign_goals, eq2_cost_kernel
@@ -96,6 +96,7 @@ class OETTask:
         self.config = config
         self.backend = backend
         self.safe_distances = resolve_safe_distances(config)
+        self.pattern = get_pattern(config.pattern, config)
         self.types = np.asarray(config.agent_types, dtype=np.int64)
         self.types.setflags(write=False)
         self.agent_ids = config.agent_ids
@@ -149,8 +150,16 @@ class OETTask:
         cfg = self.config
         allowed = ~self.occupancy.static
         ids = self.agent_ids
+        pattern = self.pattern
+        ctx = PatternContext(self.safe_distances, allowed, self.occupancy.offsets)
+        layout = None
         if cfg.starts_um is not None:
             starts = positions_to_cells(np.asarray(cfg.starts_um), cfg.cell_um, cfg.grid_shape)
+        elif pattern.provides_starts:
+            layout = pattern(cfg, ctx, rng)
+            assert layout.starts is not None
+            starts = layout.starts
+            self._validate(starts, allowed, "start")
         else:
             starts = sample_layout(
                 self.types, self.safe_distances, cfg.cell_um, allowed, self.occupancy.offsets, rng
@@ -161,15 +170,23 @@ class OETTask:
         if cfg.goals_um is not None:
             goals = positions_to_cells(np.asarray(cfg.goals_um), cfg.cell_um, cfg.grid_shape)
         else:
-            ctx = PatternContext(self.safe_distances, allowed, self.occupancy.offsets)
-            goals = np.asarray(get_pattern(cfg.pattern)(cfg, ctx, rng), dtype=np.int64)
-        if goals.shape != (self.n, 2):
-            raise ValueError(
-                f"pattern {cfg.pattern!r} returned goals of shape {goals.shape}, "
-                f"expected {(self.n, 2)}"
-            )
+            if layout is None:
+                layout = pattern(cfg, ctx, rng)
+            goals = layout.goals
+            self._validate(goals, allowed, "goal")
         check_layout(goals, self.types, self.safe_distances, cfg.cell_um, allowed, ids, what="goal")
         return starts, goals
+
+    def _validate(self, cells: np.ndarray, allowed: np.ndarray, what: str) -> None:
+        """Raise the pattern's own message (index, type, cell, rule, by how much)."""
+        validate_layout(
+            cells,
+            self.config,
+            self.safe_distances,
+            source=self.pattern.source,
+            what=what,
+            allowed=allowed,
+        )
 
     # ------------------------------------------------------------------ API
     def reset(self, rng: np.random.Generator) -> TaskStep:
