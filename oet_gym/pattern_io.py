@@ -29,6 +29,7 @@ distances) with :func:`oet_gym.patterns.validate_layout`; every error names the 
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from pathlib import Path
@@ -120,12 +121,17 @@ def file_pattern(path: str | os.PathLike[str], config: OETConfig) -> Pattern:
     layout = load_pattern(path, config)
     return Pattern(
         os.fspath(path),
-        lambda cfg, ctx, rng: layout,
+        functools.partial(_fixed_layout, layout),
         "pattern read from a file",
         counts="exactly the counts in the file",
         provides_starts=layout.starts is not None,
         is_file=True,
     )
+
+
+def _fixed_layout(layout: Layout, config: OETConfig, ctx: object, rng: object) -> Layout:
+    del config, ctx, rng
+    return layout
 
 
 PerType = dict[str, list[tuple[int, int]]]

@@ -67,6 +67,12 @@ class Layout:
     starts: np.ndarray | None = None
 
 
+def _any_counts(counts: list[int]) -> str | None:
+    """The counts check of patterns that take any counts."""
+    del counts
+    return None
+
+
 PatternFn = Callable[[OETConfig, PatternContext, np.random.Generator], "np.ndarray | Layout"]
 
 
@@ -91,7 +97,7 @@ class Pattern:
     counts: str = "any counts that fit the workspace"
     default_counts: tuple[int, ...] | None = None
     provides_starts: bool = False
-    check: Callable[[list[int]], str | None] = field(default=lambda counts: None)
+    check: Callable[[list[int]], str | None] = field(default=_any_counts)
     is_file: bool = False
 
     @property
