@@ -393,7 +393,7 @@ def test_config_of_the_wrong_type():
         with pytest.raises(ValueError, match="config="):
             oet_gym.parallel_env(bad)
     with pytest.raises(ValueError, match="render_mode"):
-        oet_gym.parallel_env(**SMALL, render_mode="human")
+        oet_gym.parallel_env(**SMALL, render_mode="human3d")
 
 
 def test_make_config_never_mutates_its_inputs():

@@ -11,6 +11,7 @@ from gymnasium import spaces
 from oet_gym.actions import N_ACTIONS
 from oet_gym.backends import make_backend
 from oet_gym.config import OETConfig, make_config
+from oet_gym.render import RENDER_MODES, Renderer, render_ansi, render_microscope, render_rgb
 from oet_gym.task.core import OETTask
 from oet_gym.task.occupancy import N_CHANNELS
 from oet_gym.task.snapshot import TaskSnapshot
@@ -68,8 +69,6 @@ class CellArrays(dict):
 
 
 _FAST_INT = (int, np.int64, np.int32)
-#: Render modes of every env adapter.
-RENDER_MODES = ("rgb_array", "ansi")
 
 
 def build_task(
@@ -117,9 +116,14 @@ def check_action(action: Any, who: str) -> int:
 
 
 def render_frame(mode: str, config: OETConfig, snapshot: TaskSnapshot) -> np.ndarray | str:
-    """Dispatch to the renderer of ``mode``."""
-    from oet_gym import render
-
+    """One frame of ``snapshot`` in ``mode`` without trails or window (``human``: RGB)."""
     if mode == "ansi":
-        return render.render_ansi(snapshot)
-    return render.render_rgb(config, snapshot)
+        return render_ansi(snapshot)
+    if mode == "microscope":
+        return render_microscope(config, snapshot)
+    return render_rgb(config, snapshot)
+
+
+def make_renderer(config: OETConfig, render_mode: str | None) -> Renderer | None:
+    """The env's :class:`~oet_gym.render.Renderer` for ``render_mode`` (None for None)."""
+    return None if render_mode is None else Renderer(config, render_mode)

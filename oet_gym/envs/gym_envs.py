@@ -14,8 +14,8 @@ from oet_gym.envs.common import (
     RENDER_MODES,
     build_task,
     check_action,
+    make_renderer,
     observation_dict_space,
-    render_frame,
 )
 from oet_gym.task import ACTIVE, TaskStep
 from oet_gym.task.occupancy import N_CHANNELS
@@ -39,18 +39,31 @@ class _TaskEnv(gym.Env):
         self.config, self.task = build_task(config, render_mode, overrides)
         self.backend = self.task.backend
         self.render_mode = render_mode
+        self._renderer = make_renderer(self.config, render_mode)
         self._last: TaskStep | None = None
         self._done = True
 
     def render(self) -> np.ndarray | str | None:
-        """An RGB frame (``rgb_array``) or a text grid (``ansi``)."""
-        if self.render_mode is None or self._last is None:
+        """The current state as a frame, text, or in the window (:class:`~oet_gym.render.Renderer`).
+
+        ``rgb_array`` and ``microscope``: an RGB frame; ``ansi``: a text grid; ``human``:
+        drawn in the window, returns None.
+        """
+        if self._renderer is None or self._last is None:
             return None
-        return render_frame(self.render_mode, self.config, self._last.snapshot)
+        return self._renderer.render(self._last.snapshot)
 
     def close(self) -> None:
-        """Release the backend."""
+        """Release the backend and close the window."""
+        if self._renderer is not None:
+            self._renderer.close()
         self.backend.close()
+
+    def _shown(self, result: TaskStep) -> TaskStep:
+        """Hand ``result``'s snapshot to the renderer (trails; the window in human mode)."""
+        if self._renderer is not None:
+            self._renderer.update(result.snapshot)
+        return result
 
     def _check_running(self) -> None:
         if self._last is None:
@@ -86,8 +99,8 @@ class OETEnv(_TaskEnv):
     lists every bead's event of the step; ``info["snapshot"]`` is the TaskSnapshot.
 
     ## Arguments
-    ``gymnasium.make("OET-v0", **config_fields)``; ``render_mode`` ``"rgb_array"`` or
-    ``"ansi"``.
+    ``gymnasium.make("OET-v0", **config_fields)``; ``render_mode`` ``"rgb_array"``,
+    ``"microscope"``, ``"ansi"`` or ``"human"`` (see :class:`oet_gym.render.Renderer`).
 
     ## Version History
     * v0: initial release.
@@ -121,7 +134,7 @@ class OETEnv(_TaskEnv):
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """Start an episode."""
         super().reset(seed=seed)
-        self._last = self.task.reset(self.np_random)
+        self._last = self._shown(self.task.reset(self.np_random))
         self._done = False
         return self._obs(self._last), self._info(self._last)
 
@@ -148,7 +161,7 @@ class OETEnv(_TaskEnv):
         joint = np.array(
             [check_action(a, self.config.agent_ids[i]) for i, a in enumerate(items)], dtype=np.int64
         )
-        result = self.task.step(joint, self.np_random)
+        result = self._shown(self.task.step(joint, self.np_random))
         self._last = result
         active = result.snapshot.status == ACTIVE
         terminated = not active.any()
@@ -207,8 +220,8 @@ class OETSingleEnv(_TaskEnv):
     (``info["event"]``); truncated after ``max_steps``.
 
     ## Arguments
-    ``gymnasium.make("OETSingle-v0", **config_fields)``; ``render_mode`` ``"rgb_array"`` or
-    ``"ansi"``.
+    ``gymnasium.make("OETSingle-v0", **config_fields)``; ``render_mode`` ``"rgb_array"``,
+    ``"microscope"``, ``"ansi"`` or ``"human"`` (see :class:`oet_gym.render.Renderer`).
 
     ## Version History
     * v0: initial release.
@@ -236,7 +249,7 @@ class OETSingleEnv(_TaskEnv):
     ) -> tuple[dict[str, Any], dict[str, Any]]:
         """Start an episode and draw the controlled bead."""
         super().reset(seed=seed)
-        self._last = self.task.reset(self.np_random)
+        self._last = self._shown(self.task.reset(self.np_random))
         self.agent_index = int(self.np_random.integers(self.config.n_beads))
         self._done = False
         return self._obs(self._last), self._info(self._last)
@@ -251,7 +264,7 @@ class OETSingleEnv(_TaskEnv):
         self._check_running()
         joint = np.zeros(self.config.n_beads, dtype=np.int64)
         joint[self.agent_index] = check_action(action, self.agent)
-        result = self.task.step(joint, self.np_random)
+        result = self._shown(self.task.step(joint, self.np_random))
         self._last = result
         i = self.agent_index
         terminated = bool(result.snapshot.status[i] != ACTIVE)

@@ -13,11 +13,12 @@ from oet_gym.actions import N_ACTIONS
 from oet_gym.config import OETConfig
 from oet_gym.envs.common import (
     MASK_ARRAYS,
+    RENDER_MODES,
     CellArrays,
     build_task,
     check_action,
+    make_renderer,
     observation_dict_space,
-    render_frame,
 )
 from oet_gym.task import ACTIVE, TaskStep
 from oet_gym.types import AgentID
@@ -74,7 +75,9 @@ class OETParallelEnv(ParallelEnv):
     ## Arguments
     ``parallel_env(config=None, render_mode=None, **overrides)``: any :class:`OETConfig`
     field as a keyword (``bead_counts=(4, 4, 4)``, ``backend="kinematic"``, ``physics={...}``);
-    unknown keys raise ``ValueError``. ``render_mode``: ``"rgb_array"`` or ``"ansi"``.
+    unknown keys raise ``ValueError``. ``render_mode``: ``"rgb_array"`` (schematic frames),
+    ``"microscope"`` (camera-style frames), ``"ansi"`` (text) or ``"human"`` (a pygame window,
+    drawn at every reset and step); see :class:`oet_gym.render.Renderer`.
 
     ## Version History
     * v0: initial release.
@@ -82,7 +85,7 @@ class OETParallelEnv(ParallelEnv):
 
     metadata = {  # noqa: RUF012 - PettingZoo convention
         "name": "oet_v0",
-        "render_modes": ["rgb_array", "ansi"],
+        "render_modes": list(RENDER_MODES),
         "render_fps": 4,
         "is_parallelizable": True,
     }
@@ -97,6 +100,7 @@ class OETParallelEnv(ParallelEnv):
         self.config, self.task = build_task(config, render_mode, overrides)
         self.backend = self.task.backend
         self.render_mode = render_mode
+        self._renderer = make_renderer(self.config, render_mode)
         self.possible_agents: list[AgentID] = list(self.config.agent_ids)
         self.agents: list[AgentID] = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
@@ -137,6 +141,8 @@ class OETParallelEnv(ParallelEnv):
             self._np_random, _ = seeding.np_random(seed)
         result = self.task.reset(self.np_random)
         self._last = result
+        if self._renderer is not None:
+            self._renderer.update(result.snapshot)
         self.agents = list(self.possible_agents)
         return self._pack(result, self.agents)
 
@@ -177,6 +183,8 @@ class OETParallelEnv(ParallelEnv):
         acting = self.agents
         result = self.task.step(np.array(joint, dtype=np.int64), self.np_random)
         self._last = result
+        if self._renderer is not None:
+            self._renderer.update(result.snapshot)
         obs, infos = self._pack(result, acting)
         reward_list = result.rewards.tolist()
         terminated = result.terminated.tolist()
@@ -197,13 +205,19 @@ class OETParallelEnv(ParallelEnv):
         return obs, rewards, terminations, truncations, infos
 
     def render(self) -> np.ndarray | str | None:
-        """An RGB frame (``rgb_array``) or a text grid (``ansi``) of the current state."""
-        if self.render_mode is None or self._last is None:
+        """The current state as a frame, text, or in the window (:class:`~oet_gym.render.Renderer`).
+
+        ``rgb_array`` and ``microscope``: an RGB frame; ``ansi``: a text grid; ``human``:
+        drawn in the window, returns None.
+        """
+        if self._renderer is None or self._last is None:
             return None
-        return render_frame(self.render_mode, self.config, self._last.snapshot)
+        return self._renderer.render(self._last.snapshot)
 
     def close(self) -> None:
-        """Release the backend."""
+        """Release the backend and close the window."""
+        if self._renderer is not None:
+            self._renderer.close()
         self.backend.close()
 
     def state(self) -> np.ndarray:
