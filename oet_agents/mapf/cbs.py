@@ -486,7 +486,7 @@ def solve_cbs(
     problem: MAPFProblem,
     time_limit_s: float = 30.0,
     node_limit: int = 1_000_000,
-    classify_limit: int = 4,
+    classify_limit: int = 8,
     bypass: bool = True,
     context: SolverContext | None = None,
 ) -> PlanResult:
