@@ -1,7 +1,7 @@
 """The ``oet`` command line.
 
-``oet demo``, ``oet calibrate`` and ``oet eval``; more subcommands come with the planner,
-dataset and training issues.
+``oet demo`` (the main job), ``oet run``, ``oet patterns``, ``oet eval`` and
+``oet calibrate``; ``oet dataset`` and ``oet train`` come with the learning issues.
 """
 
 from __future__ import annotations
@@ -13,37 +13,156 @@ from pathlib import Path
 from typing import Any
 
 
-def _demo(args: argparse.Namespace) -> int:
+def _episode_job(
+    parser: argparse.ArgumentParser,
+    config: Any,
+    policy_name: str,
+    seed: int,
+    out: Path,
+    *,
+    style: str = "rgb_array",
+    formats: tuple[str, ...] = ("gif",),
+    speed: float = 2.0,
+    quiet: bool = False,
+    label: str = "episode",
+) -> int:
+    """Run one episode; write the animation, the final frame, the two plots and metrics."""
     import imageio.v3 as iio
     from tqdm import tqdm
 
     import oet_gym
     from oet_agents import make_policy, run_episode
-    from oet_gym.render import render_rgb
+    from oet_gym.plots import TrajectoryRecorder, plot_distance_to_goal, plot_trajectories
+    from oet_gym.render import render_microscope, render_rgb
+    from oet_gym.wrappers import write_video
 
-    out = Path(args.out)
+    try:
+        policy = make_policy(policy_name)
+    except ValueError as exc:
+        parser.error(f"argument --policy: {exc}")
     out.mkdir(parents=True, exist_ok=True)
-    env = oet_gym.parallel_env(pattern=args.pattern, backend=args.backend, max_steps=args.max_steps)
-    policy = make_policy(args.policy)
-    frames = []
-    bar = tqdm(total=env.config.max_steps, desc="demo episode", unit="step", disable=args.quiet)
+    env = oet_gym.parallel_env(config)
+    cfg = env.config
+    draw = render_microscope if style == "microscope" else render_rgb
+    frames: list[Any] = []
+    trail: list[Any] = []
+    recorder = TrajectoryRecorder(cfg.control_period_s)
+    bar = tqdm(total=cfg.max_steps, desc=label, unit="step", disable=quiet)
 
     def record(snapshot: oet_gym.TaskSnapshot) -> None:
-        frames.append(render_rgb(env.config, snapshot, px_per_um=1.0))
+        recorder(snapshot)
+        if style == "microscope":
+            frames.append(draw(cfg, snapshot))
+        else:
+            frames.append(render_rgb(cfg, snapshot, trail=trail[-10:]))
+            trail.append(snapshot.bead_positions_um)
         bar.update(1 if snapshot.step else 0)
 
-    metrics = run_episode(env, policy, seed=args.seed, on_step=record)
+    metrics = run_episode(env, policy, seed=seed, on_step=record)
     bar.close()
-    gif = out / "episode.gif"
-    iio.imwrite(gif, frames, duration=int(1000 * env.config.control_period_s / args.speed), loop=0)
+    env.close()
+    fps = speed / cfg.control_period_s
+    written = [write_video(frames, out / f"episode.{fmt}", fps) for fmt in formats]
+    final = out / "final.png"
+    iio.imwrite(final, frames[-1])
+    plots = [out / "trajectories.png", out / "distance_to_goal.png"]
+    plot_trajectories(recorder, plots[0])
+    plot_distance_to_goal(recorder, plots[1], control_period_s=cfg.control_period_s)
     (out / "metrics.json").write_text(json.dumps(metrics.to_dict(), indent=2))
+    counts = ", ".join(
+        f"{n} × {t}" for t, n in zip(cfg.type_names, cfg.bead_counts, strict=True) if n
+    )
     print(
-        f"pattern={args.pattern} backend={args.backend} policy={args.policy} seed={args.seed} "
-        f"beads={env.config.n_beads}"
+        f"pattern={cfg.pattern} backend={cfg.backend} policy={policy_name} seed={seed} "
+        f"beads={cfg.n_beads} ({counts})"
     )
     print(metrics.summary())
-    print(f"wrote {gif} ({len(frames)} frames) and {out / 'metrics.json'}")
-    env.close()
+    files = [*written, final, *plots, out / "metrics.json"]
+    print(f"wrote {', '.join(str(f) for f in files)} ({len(frames)} frames)")
+    return 0
+
+
+def _config_or_error(parser: argparse.ArgumentParser, **fields: Any) -> Any:
+    import oet_gym
+
+    try:
+        return oet_gym.make_config(**{k: v for k, v in fields.items() if v is not None})
+    except ValueError as exc:
+        option = {
+            "pattern": "--pattern",
+            "bead_counts": "--beads",
+            "backend": "--backend",
+            "max_steps": "--max-steps",
+        }
+        field = next((k for k in option if str(exc).startswith(k) or f"{k}=" in str(exc)), None)
+        if str(exc).startswith("pattern"):
+            field = "pattern"
+        parser.error(f"argument {option[field]}: {exc}" if field else str(exc))
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from oet_gym.patterns import pattern_config
+
+    config = pattern_config(args.pattern, backend=args.backend, max_steps=args.max_steps)
+    return _episode_job(
+        args.parser,
+        config,
+        args.policy,
+        args.seed,
+        Path(args.out),
+        speed=args.speed,
+        quiet=args.quiet,
+        label="demo episode",
+    )
+
+
+def _run(args: argparse.Namespace) -> int:
+    from oet_gym.patterns import PATTERNS, pattern_config
+
+    parser: argparse.ArgumentParser = args.parser
+    if args.beads is None and args.pattern in PATTERNS and PATTERNS[args.pattern].default_counts:
+        try:
+            config = pattern_config(args.pattern, backend=args.backend, max_steps=args.max_steps)
+        except ValueError as exc:
+            parser.error(f"argument --pattern: {exc}")
+    else:
+        config = _config_or_error(
+            parser,
+            pattern=args.pattern,
+            bead_counts=args.beads,
+            backend=args.backend,
+            max_steps=args.max_steps,
+        )
+    return _episode_job(
+        parser,
+        config,
+        args.policy,
+        args.seed,
+        Path(args.out),
+        style=args.style,
+        formats=tuple(args.format),
+        speed=args.speed,
+        quiet=args.quiet,
+        label=f"run {args.pattern}",
+    )
+
+
+def _patterns(args: argparse.Namespace) -> int:
+    import imageio.v3 as iio
+
+    from oet_gym.pattern_io import preview
+    from oet_gym.patterns import PATTERNS
+
+    out = Path(args.preview) if args.preview else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    for name, pattern in sorted(PATTERNS.items()):
+        print(f"{name:10s} {pattern.summary}")
+        print(f"{'':10s} counts: {pattern.counts}")
+        if out is not None:
+            path = out / f"{name}.png"
+            iio.imwrite(path, preview(name, scale=args.scale))
+            print(f"{'':10s} preview: {path}")
     return 0
 
 
@@ -191,11 +310,14 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser(
         "demo",
-        help="run a micropattern episode, print metrics, write an animation",
-        description="Run a default micropattern episode on the simulator, print a metrics "
-        "summary and write an animated GIF and metrics JSON.",
+        help="the main job: the pinwheel micropattern with the expert, metrics and pictures",
+        description="Run the default micropattern episode: the pinwheel pattern (paper "
+        "Fig. 9a: 8 × 20 µm and 12 × 10 µm beads) on the physics simulator, driven by the "
+        "planning expert; print a metrics summary and write the animation, the final frame, "
+        "the trajectory plot (Fig. 8b), the distance-to-goal plot (Fig. 8c) and the metrics "
+        "JSON to the output folder.",
     )
-    demo.add_argument("--pattern", default="ring", help="goal pattern (default: ring)")
+    demo.add_argument("--pattern", default="pinwheel", help="named pattern (default: pinwheel)")
     demo.add_argument(
         "--backend", default="physics", choices=["physics", "kinematic"], help="world model"
     )
@@ -203,11 +325,55 @@ def build_parser() -> argparse.ArgumentParser:
         "--policy", default="cbs", help="policy name (default: cbs, the planning expert)"
     )
     demo.add_argument("--seed", type=int, default=0, help="episode seed")
-    demo.add_argument("--max-steps", type=int, default=120, help="step limit")
+    demo.add_argument("--max-steps", type=_positive_int, default=120, help="step limit")
     demo.add_argument("--speed", type=float, default=2.0, help="animation speed-up over real time")
-    demo.add_argument("--out", default="oet-out", help="output folder")
+    demo.add_argument("--out", default="oet-out", help="output folder (default: oet-out)")
     demo.add_argument("--quiet", action="store_true", help="no progress bar")
-    demo.set_defaults(func=_demo)
+    demo.set_defaults(func=_demo, parser=demo)
+    run = sub.add_parser(
+        "run",
+        help="run one episode of a pattern with a policy and write its pictures",
+        description="Run one episode: a named pattern or a pattern file (.json/.png, see "
+        "docs/patterns.md), a policy by name, one seed; write the animation, the final "
+        "frame, the two plots and the metrics to --out.",
+    )
+    run.add_argument("--pattern", default="random", help="pattern name or .json/.png file")
+    run.add_argument("--policy", default="cbs", help="policy name (default: cbs)")
+    run.add_argument("--seed", type=int, default=0, help="episode seed")
+    run.add_argument(
+        "--beads",
+        type=_int_list,
+        default=None,
+        metavar="COUNTS",
+        help="beads per type, e.g. 6,6,6 (default: the pattern's default counts)",
+    )
+    run.add_argument(
+        "--backend", default="physics", choices=["physics", "kinematic"], help="world model"
+    )
+    run.add_argument("--max-steps", type=_positive_int, default=200, help="step limit")
+    run.add_argument(
+        "--style", default="rgb_array", choices=["rgb_array", "microscope"], help="picture style"
+    )
+    run.add_argument(
+        "--format",
+        nargs="+",
+        default=["gif"],
+        choices=["gif", "mp4"],
+        help="animation formats (mp4 needs the [render] extra)",
+    )
+    run.add_argument("--speed", type=float, default=2.0, help="animation speed-up over real time")
+    run.add_argument("--out", default="oet-out/run", help="output folder (default: oet-out/run)")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(func=_run, parser=run)
+    pat = sub.add_parser(
+        "patterns",
+        help="list the named patterns (with --preview DIR: a picture of each)",
+        description="List the named goal patterns with the bead counts they support; with "
+        "--preview, write a preview image of each pattern's goals.",
+    )
+    pat.add_argument("--preview", default=None, metavar="DIR", help="write DIR/NAME.png")
+    pat.add_argument("--scale", type=_positive_int, default=8, help="pixels per cell")
+    pat.set_defaults(func=_patterns)
     cal = sub.add_parser(
         "calibrate",
         help="rerun the safe-distance calibration (paper Fig. 2)",

@@ -12,44 +12,84 @@ from oet_gym.task.snapshot import ARRIVED, COLLIDED, ESCAPED
 from tests.conftest import SMALL
 
 
-def test_demo_writes_animation_and_metrics(tmp_path):
-    out = tmp_path / "demo"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "oet_gym.cli",
-            "demo",
-            "--backend",
-            "kinematic",
-            "--max-steps",
-            "8",
-            "--out",
-            str(out),
-            "--quiet",
-        ],
+def _oet(*args, timeout=300):
+    return subprocess.run(
+        [sys.executable, "-m", "oet_gym.cli", *args],
         capture_output=True,
         text=True,
-        timeout=300,
+        timeout=timeout,
     )
+
+
+def test_demo_writes_what_it_promises(tmp_path):
+    # the default main job: pinwheel, 20 beads of two types, physics, the CBS expert
+    out = tmp_path / "demo"
+    proc = _oet("demo", "--out", str(out), "--quiet")
     assert proc.returncode == 0, proc.stderr
+    assert "pattern=pinwheel" in proc.stdout and "beads=20 (12 × ps10, 8 × ps20)" in proc.stdout
     assert "success=" in proc.stdout and "arrived=" in proc.stdout
     frames = iio.imread(out / "episode.gif")
     assert frames.ndim == 4 and frames.shape[-1] == 3 and frames.dtype == np.uint8
-    assert frames.shape[0] == 9  # reset + 8 steps
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["steps"] == 8 and metrics["n_agents"] == 18
+    assert metrics["n_agents"] == 20
+    assert len(frames) <= metrics["steps"] + 1  # identical frames may be merged in a GIF
+    final = iio.imread(out / "final.png")
+    assert final.dtype == np.uint8 and final.shape == frames.shape[1:]
+    for plot in ("trajectories.png", "distance_to_goal.png"):
+        img = iio.imread(out / plot)
+        assert img.ndim == 3 and img.shape[0] > 100
+        assert img.std() > 1  # not a blank canvas
+
+
+def test_run_a_named_pattern_and_a_pattern_file(tmp_path):
+    proc = _oet(
+        "run", "--pattern", "vascular", "--backend", "kinematic", "--policy", "ecbs",
+        "--max-steps", "60", "--out", str(tmp_path / "v"), "--quiet",
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert "pattern=vascular" in proc.stdout
+    assert (tmp_path / "v" / "final.png").exists()
+    # a JSON pattern file: 2 ps10 goals, made by the pattern writer
+    import oet_gym
+    from oet_gym.pattern_io import save_pattern_json
+
+    cfg = oet_gym.make_config(bead_counts=(2, 0, 0))
+    path = tmp_path / "two.json"
+    save_pattern_json(path, cfg, np.array([[5, 5], [20, 20]]))
+    proc = _oet(
+        "run", "--pattern", str(path), "--beads", "2,0,0", "--backend", "kinematic",
+        "--max-steps", "60", "--out", str(tmp_path / "f"), "--quiet", "--style", "microscope",
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads((tmp_path / "f" / "metrics.json").read_text())
+    assert metrics["success"] and metrics["n_agents"] == 2
+
+
+def test_run_bad_arguments_name_the_option(tmp_path):
+    proc = _oet("run", "--pattern", "nope", "--out", str(tmp_path), "--quiet")
+    assert proc.returncode == 2 and "argument --pattern" in proc.stderr
+    proc = _oet("run", "--policy", "nope", "--out", str(tmp_path), "--quiet", "--max-steps", "1")
+    assert proc.returncode == 2 and "argument --policy" in proc.stderr
+    proc = _oet("run", "--beads", "1,x", "--out", str(tmp_path))
+    assert proc.returncode == 2 and "argument --beads" in proc.stderr
+
+
+def test_patterns_lists_and_previews(tmp_path):
+    from oet_gym.patterns import PATTERNS
+
+    proc = _oet("patterns", "--preview", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    for name in PATTERNS:
+        assert name in proc.stdout
+        img = iio.imread(tmp_path / f"{name}.png")
+        assert img.dtype == np.uint8 and img.shape[-1] in (3, 4)
 
 
 def test_cli_help_for_every_subcommand():
-    for args in (["--help"], ["demo", "--help"], ["calibrate", "--help"]):
-        proc = subprocess.run(
-            [sys.executable, "-m", "oet_gym.cli", *args],
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-        assert proc.returncode == 0 and "usage" in proc.stdout.lower()
+    for args in (["--help"], ["demo", "--help"], ["run", "--help"], ["patterns", "--help"],
+                 ["eval", "--help"], ["calibrate", "--help"]):  # fmt: skip
+        proc = _oet(*args, timeout=120)
+        assert proc.returncode == 0 and "usage" in proc.stdout.lower(), args
 
 
 def test_make_policy_unknown_name_lists_known():
