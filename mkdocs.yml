@@ -18,11 +18,14 @@ markdown_extensions:
   - pymdownx.superfences
 exclude_docs: |
   gen_config.py
+  img/make_rendering_images.py
 nav:
   - Getting started: index.md
   - Environment:
       - The environments: environment.md
       - Configuration reference: config.md
+  - Patterns: patterns.md
+  - Rendering: rendering.md
   - Physics: physics.md
   - Policies:
       - Expert planners: planners.md
