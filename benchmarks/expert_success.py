@@ -68,13 +68,16 @@ def main() -> None:
     parser.add_argument(
         "--impurities", type=int, default=0, help="disturbances.impurity_count (default 0)"
     )
+    parser.add_argument(
+        "--backend", default="kinematic", choices=["kinematic", "physics"], help="world model"
+    )
     parser.add_argument("--json", type=Path, default=None, help="write the summaries here")
     args = parser.parse_args()
     policies = [p for p in args.policies.split(",") if p]
     beads = [int(b) for b in args.beads.split(",") if b]
     print(f"machine: {machine()}")
     print(
-        f"default config, kinematic backend, {args.impurities} impurities, seeds 0..N-1, "
+        f"default config, {args.backend} backend, {args.impurities} impurities, seeds 0..N-1, "
         f"workers={args.workers}; decision time = policy.act per step"
     )
     header = (
@@ -87,7 +90,7 @@ def main() -> None:
     for n in beads:
         counts = split_counts(n)
         episodes = args.episodes_25 if n == 25 and args.episodes_25 else args.episodes
-        config: dict[str, Any] = {"bead_counts": counts, "backend": "kinematic"}
+        config: dict[str, Any] = {"bead_counts": counts, "backend": args.backend}
         if args.impurities:
             config["disturbances"] = {"impurity_count": args.impurities}
         for policy in policies:
