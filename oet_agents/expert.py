@@ -128,35 +128,10 @@ class ExpertPolicy(BasePolicy):
     # ------------------------------------------------------------------ planning
     def _replan(self, snapshot: TaskSnapshot) -> None:
         active = [int(i) for i in np.flatnonzero(snapshot.status == ACTIVE)]
-        problem = MAPFProblem.from_snapshot(
-            snapshot,
-            agents=active,
-            debris_margin_um=self.debris_margin_um,
-            safety_margin_um=self.safety_margin_um,
-        )
-        problem = _hold_blocked_goals(problem)
-        result = solve(
-            problem,
-            self.method,  # type: ignore[arg-type]
-            time_limit_s=self.time_limit_s,
-            w=self.w,
-            fallback=self.fallback,
-            debug=self.debug,
-        )
+        result = self._solve(snapshot, active, self.debris_margin_um)
         if result.plan is None and self.debris_margin_um > 0 and len(snapshot.debris):
             # the margin may be what blocks: try once more on the bare debris
-            problem = MAPFProblem.from_snapshot(
-                snapshot, agents=active, safety_margin_um=self.safety_margin_um
-            )
-            problem = _hold_blocked_goals(problem)
-            result = solve(
-                problem,
-                self.method,  # type: ignore[arg-type]
-                time_limit_s=self.time_limit_s,
-                w=self.w,
-                fallback=self.fallback,
-                debug=self.debug,
-            )
+            result = self._solve(snapshot, active, 0.0)
         self.history.append((snapshot.step, result))
         self._plan_step = snapshot.step
         self._failed = int((snapshot.status >= 2).sum())
@@ -168,6 +143,22 @@ class ExpertPolicy(BasePolicy):
         self._plan_goals = {
             b: (int(snapshot.goals[b][0]), int(snapshot.goals[b][1])) for b in active
         }
+
+    def _solve(self, snapshot: TaskSnapshot, active: list[int], debris_margin: float) -> PlanResult:
+        problem = MAPFProblem.from_snapshot(
+            snapshot,
+            agents=active,
+            debris_margin_um=debris_margin,
+            safety_margin_um=self.safety_margin_um,
+        )
+        return solve(
+            _hold_blocked_goals(problem),
+            self.method,  # type: ignore[arg-type]
+            time_limit_s=self.time_limit_s,
+            w=self.w,
+            fallback=self.fallback,
+            debug=self.debug,
+        )
 
     def _valid(self, snapshot: TaskSnapshot) -> bool:
         if not self._plan:
