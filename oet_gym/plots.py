@@ -196,8 +196,10 @@ def plot_trajectories(
             ax.add_patch(Circle(tuple(end), float(last.bead_radii[t]), color=colour, zorder=4))
         else:
             ax.plot(*end, "x", color="#8c1414", ms=8, mew=2, zorder=5)
+    present = set(last.agent_types.tolist())
     for t, name in enumerate(last.type_names):
-        ax.plot([], [], color=TYPE_COLOURS_MPL[t % len(TYPE_COLOURS_MPL)], label=name)
+        if t in present:  # types without beads get no legend entry
+            ax.plot([], [], color=TYPE_COLOURS_MPL[t % len(TYPE_COLOURS_MPL)], label=name)
     ax.legend(loc="upper right", fontsize=8, framealpha=0.8)
     ax.set_xlabel("x (µm)")
     ax.set_ylabel("y (µm)")
@@ -242,7 +244,10 @@ def plot_distance_to_goal(
     assigned = [xv for xv, s in zip(x, snaps, strict=True) if s.assigned_this_step and s.step > 0]
     for k, xv in enumerate(assigned):
         ax.axvline(xv, color="0.6", ls=":", lw=1, label="goal assignment" if k == 0 else None)
+    present = set(snaps[0].agent_types.tolist())
     for t, name in enumerate(snaps[0].type_names):
+        if t not in present:  # a type without beads has no curve
+            continue
         ax.plot(
             x, dist[:, t], color=TYPE_COLOURS_MPL[t % len(TYPE_COLOURS_MPL)], lw=1.6, label=name
         )
