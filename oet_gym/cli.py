@@ -1,7 +1,8 @@
 """The ``oet`` command line.
 
 ``oet demo`` (the main job), ``oet run``, ``oet patterns``, ``oet eval`` and
-``oet calibrate``; ``oet dataset`` and ``oet train`` come with the learning issues.
+``oet calibrate``, ``oet dataset`` (the expert data set); ``oet train`` comes with the
+learning issue.
 """
 
 from __future__ import annotations
@@ -302,6 +303,136 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     ev.set_defaults(func=_eval, parser=ev)
 
 
+def _dataset(args: argparse.Namespace) -> int:
+    from oet_agents.dataset import DatasetError
+    from oet_agents.dataset_generate import GenerationSpec, TaskSampler, generate
+
+    parser: argparse.ArgumentParser = args.parser
+    impurities = args.impurities
+    if len(impurities) not in (1, 2) or impurities[0] > impurities[-1]:
+        parser.error(f"argument --impurities: {impurities} is not K or LOW,HIGH with LOW <= HIGH")
+    try:
+        sampler = TaskSampler(
+            bead_counts=tuple(args.beads),
+            impurities=(impurities[0], impurities[-1]),
+            patterns=tuple(args.pattern),
+            backend=args.backend,
+            grid_shape=args.grid,
+            max_steps=args.max_steps,
+        )
+        sampler.check()
+        spec = GenerationSpec(
+            sampler=sampler,
+            policy=args.policy,
+            seed=args.seed,
+            cases={"train": args.train, "val": args.val, "test": args.test},
+            shard_size=args.shard_size,
+        )
+    except ValueError as exc:
+        field = next((k for k in _DATASET_OPTIONS if str(exc).startswith(k)), None)
+        parser.error(f"argument {_DATASET_OPTIONS[field]}: {exc}" if field else str(exc))
+    try:
+        report = generate(
+            args.out, spec, workers=args.workers, ray_address=args.ray, progress=not args.quiet
+        )
+    except DatasetError as exc:
+        print(f"oet dataset: error: {exc}", file=sys.stderr)
+        return 2
+    samples = ", ".join(f"{s} {n}" for s, n in report.samples.items())
+    rate = sum(report.samples.values()) / report.seconds if report.made else 0.0
+    print(
+        f"wrote {len(report.made)} shards, kept {len(report.skipped)} finished ones in "
+        f"{report.root} ({report.seconds:.1f} s); samples: {samples}"
+        + (f"; {rate:.0f} samples/s" if report.made else "")
+    )
+    return 0
+
+
+#: Sampler and spec fields set by ``oet dataset`` options, for naming the option in errors.
+_DATASET_OPTIONS = {
+    "bead_counts": "--beads",
+    "impurit": "--impurities",
+    "pattern": "--pattern",
+    "backend": "--backend",
+    "grid_shape": "--grid",
+    "max_steps": "--max-steps",
+    "policy": "--policy",
+    "seed": "--seed",
+    "shard_size": "--shard-size",
+    "cases": "--train/--val/--test",
+}
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} is invalid: must be >= 0")
+    return value
+
+
+def _add_dataset(sub: argparse._SubParsersAction) -> None:
+    ds = sub.add_parser(
+        "dataset",
+        help="roll the expert out on sampled tasks and write the imitation data set",
+        description="Roll the expert out on sampled tasks and write its decisions "
+        "(observations, graph inputs, expert actions) as shards plus manifest.json to --out. "
+        "The defaults are the paper's split: 1000 train / 150 val / 350 test cases of 18 beads "
+        "(6 of each type) on random patterns. Re-running the same command resumes: finished "
+        "shards are kept, the rest are made again. See docs/dataset.md.",
+    )
+    ds.add_argument("--out", required=True, metavar="DIR", help="data set folder")
+    ds.add_argument("--train", type=_non_negative_int, default=1000, help="training cases")
+    ds.add_argument("--val", type=_non_negative_int, default=150, help="validation cases")
+    ds.add_argument("--test", type=_non_negative_int, default=350, help="test cases")
+    ds.add_argument("--shard-size", type=_positive_int, default=25, help="cases per shard")
+    ds.add_argument(
+        "--workers", type=_positive_int, default=1, help="local worker processes (default: 1)"
+    )
+    ds.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="run the shards as Ray tasks on this cluster ('local' starts one; needs [ray])",
+    )
+    ds.add_argument(
+        "--policy", default="cbs", choices=["cbs", "ecbs", "pa"], help="expert (default: cbs)"
+    )
+    ds.add_argument(
+        "--beads",
+        type=_int_list,
+        nargs="+",
+        default=[(6, 6, 6)],
+        metavar="COUNTS",
+        help="beads per type, e.g. 6,6,6 (default); several choices are drawn uniformly",
+    )
+    ds.add_argument(
+        "--pattern",
+        nargs="+",
+        default=["random"],
+        help="goal patterns drawn uniformly per case (default: random)",
+    )
+    ds.add_argument(
+        "--impurities",
+        type=_int_list,
+        default=(0,),
+        metavar="K",
+        help="impurities per case: K, or LOW,HIGH drawn uniformly (default: 0)",
+    )
+    ds.add_argument(
+        "--backend", default="physics", choices=["physics", "kinematic"], help="world model"
+    )
+    ds.add_argument(
+        "--grid", type=_grid, default=(32, 32), metavar="ROWS,COLS", help="grid (default: 32,32)"
+    )
+    ds.add_argument("--max-steps", type=_positive_int, default=200, help="step limit")
+    ds.add_argument("--seed", type=_non_negative_int, default=0, help="base seed (default: 0)")
+    ds.add_argument("--quiet", action="store_true", help="no progress bar")
+    ds.set_defaults(func=_dataset, parser=ds)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``oet``."""
     parser = argparse.ArgumentParser(
@@ -383,6 +514,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     cal.add_argument("rest", nargs=argparse.REMAINDER)
     _add_eval(sub)
+    _add_dataset(sub)
     return parser
 
 
