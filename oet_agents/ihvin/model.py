@@ -1,0 +1,465 @@
+"""The IHVIN-GAT network (the paper's Sec. III-C and III-D, Figs. 5 and 6).
+
+Per bead, an HVIN branch (value iteration coarse-to-fine on the three target-centred input
+maps) in parallel with a ResNet-bottleneck branch on the 8×8 occupancy patch around the bead;
+the two are fused into a node feature, and graph layers
+``F' = σ(Σ_{k<K} (α ⊙ S)^k F W_k)`` (eq. 6) aggregate the features of the beads closer than
+``β·r_s`` (eq. 9) into 9-way action logits over the table of :mod:`oet_gym.actions`.
+
+Batch layout: every tensor is padded to ``(B, N, ...)`` — ``B`` scenes (time steps) of at most
+``N`` beads — with a boolean ``mask (B, N)`` marking the real beads. The per-bead branches run
+only on the real beads (gathered into one ``(sum N_b, 3, H, W)`` batch); padding beads never
+enter the graph, and their logits are 0. Positions and r_s are in cells.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from oet_agents.ihvin.config import IHVINGATConfig
+from oet_gym.actions import N_ACTIONS
+
+__all__ = ["CHECKPOINT_FORMAT", "IHVINGAT", "CheckpointError"]
+
+#: Tag stored in every checkpoint, checked on load.
+CHECKPOINT_FORMAT = "oet_agents.ihvin.IHVINGAT/1"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be loaded into the requested model."""
+
+
+# ---------------------------------------------------------------------------- HVIN branch
+class ValueIterationLevel(nn.Module):
+    """One HVIN level: reward network and K Bellman updates as convolutions (eqs. 4–5)."""
+
+    def __init__(self, reward_hidden: int, q_channels: int, iterations: int) -> None:
+        super().__init__()
+        self.iterations = iterations
+        # Reward map from the input maps: a 3×3 then a 1×1 convolution (Fig. 5a; VIN's h, r).
+        self.reward_hidden = nn.Conv2d(3, reward_hidden, 3, padding=1)
+        self.reward = nn.Conv2d(reward_hidden, 1, 1, bias=False)
+        # Bellman update Q(a) = Σ W^a * [R, V] (eq. 5) as one 3×3 convolution over [R, V].
+        self.transition = nn.Conv2d(2, q_channels, 3, padding=1, bias=False)
+
+    def forward(self, maps: Tensor, value: Tensor | None) -> tuple[Tensor, Tensor]:
+        """Return ``(q, value)`` after K iterations, starting from ``value`` (or zero)."""
+        r = self.reward(self.reward_hidden(maps))
+        v = torch.zeros_like(r) if value is None else value
+        q = self.transition(torch.cat([r, v], dim=1))
+        for _ in range(self.iterations - 1):
+            v = q.amax(dim=1, keepdim=True)  # V = max_a Q(a) (eq. 4)
+            q = self.transition(torch.cat([r, v], dim=1))
+        return q, q.amax(dim=1, keepdim=True)
+
+
+class HVIN(nn.Module):
+    """Three levels (max-pool ×2 twice), value iteration coarse to fine; or one level (VIN).
+
+    Output: Feature 1, the finest level's Q maps ``(M, q_channels, H, W)``.
+    """
+
+    def __init__(self, config: IHVINGATConfig) -> None:
+        super().__init__()
+        c = config
+        iters: tuple[int, ...] = c.vi_iterations if c.hierarchical else (sum(c.vi_iterations),)
+        self.levels = nn.ModuleList(
+            ValueIterationLevel(c.reward_hidden, c.q_channels, k) for k in iters
+        )
+
+    def forward(self, maps: Tensor) -> Tensor:
+        """Feature 1 of ``maps (M, 3, H, W)``."""
+        pyramid = [maps]
+        for _ in range(len(self.levels) - 1):
+            pyramid.append(F.max_pool2d(pyramid[-1], 2))
+        value: Tensor | None = None
+        q = maps  # replaced below; the module has at least one level
+        for level, level_maps in zip(self.levels, reversed(pyramid), strict=True):
+            if value is not None:
+                value = F.interpolate(value, scale_factor=2.0, mode="nearest")
+            q, value = level(level_maps, value)
+        return q
+
+
+# ---------------------------------------------------------------------------- ResNet branch
+class Bottleneck(nn.Module):
+    """A ResNet bottleneck block (1×1, 3×3, 1×1; Table I) with GroupNorm.
+
+    GroupNorm instead of BatchNorm keeps every bead's output independent of the others in
+    the batch (padding and batch composition never change a bead's features).
+    """
+
+    def __init__(self, in_ch: int, mid: int, out: int, stride: int) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(in_ch, mid, 1, bias=False)
+        self.norm1 = nn.GroupNorm(_groups(mid), mid)
+        self.conv2 = nn.Conv2d(mid, mid, 3, stride=stride, padding=1, bias=False)
+        self.norm2 = nn.GroupNorm(_groups(mid), mid)
+        self.conv3 = nn.Conv2d(mid, out, 1, bias=False)
+        self.norm3 = nn.GroupNorm(_groups(out), out)
+        self.shortcut: nn.Module
+        if stride != 1 or in_ch != out:
+            self.shortcut = nn.Sequential(
+                nn.Conv2d(in_ch, out, 1, stride=stride, bias=False), nn.GroupNorm(_groups(out), out)
+            )
+        else:
+            self.shortcut = nn.Identity()
+
+    def forward(self, x: Tensor) -> Tensor:
+        """Residual update of ``x``."""
+        y = F.relu(self.norm1(self.conv1(x)))
+        y = F.relu(self.norm2(self.conv2(y)))
+        y = self.norm3(self.conv3(y))
+        return F.relu(y + self.shortcut(x))
+
+
+def _groups(channels: int) -> int:
+    for g in (8, 4, 2):
+        if channels % g == 0:
+            return g
+    return 1
+
+
+class LocalResNet(nn.Module):
+    """8×8 occupancy patch → ×4 up-sampling → 3×3 conv → bottlenecks → avg pool (Feature 2)."""
+
+    PATCH = 8
+    SCALE = 4
+
+    def __init__(self, config: IHVINGATConfig) -> None:
+        super().__init__()
+        c = config
+        self.stem = nn.Conv2d(1, c.resnet_stem, 3, padding=1, bias=False)
+        self.stem_norm = nn.GroupNorm(_groups(c.resnet_stem), c.resnet_stem)
+        blocks = [Bottleneck(c.resnet_stem, c.resnet_bottleneck, c.resnet_out, stride=2)]
+        for _ in range(c.resnet_blocks - 1):
+            blocks.append(Bottleneck(c.resnet_out, c.resnet_bottleneck, c.resnet_out, 1))
+        self.blocks = nn.Sequential(*blocks)
+
+    def forward(self, maps: Tensor) -> Tensor:
+        """Feature 2 ``(M, resnet_out)`` of ``maps (M, 3, H, W)``."""
+        h, w = maps.shape[-2:]
+        r0, c0 = h // 2 - self.PATCH // 2, w // 2 - self.PATCH // 2
+        # The bead sits at (H // 2, W // 2): row/col 4 of the 8×8 patch.
+        patch = maps[:, 2:3, r0 : r0 + self.PATCH, c0 : c0 + self.PATCH]
+        x = F.interpolate(patch, scale_factor=float(self.SCALE), mode="nearest")
+        x = F.relu(self.stem_norm(self.stem(x)))
+        x = self.blocks(x)
+        return x.mean(dim=(2, 3))
+
+
+# ---------------------------------------------------------------------------- graph layers
+class GraphAttentionLayer(nn.Module):
+    """``F' = σ(Σ_{k<K} (α ⊙ S)^k F W_k)`` (eq. 6) with attention from eqs. 7–8.
+
+    The attention score of the edge i → j is ``LeakyReLU(H · [g_i ‖ g_j])`` with
+    ``g = [f ‖ x] W_a``: the node feature with the global position stacked in (Fig. 6c),
+    projected by a shared ``W_a``; ``H`` is the shared vector of eq. 8. The softmax (eq. 7)
+    runs over the neighbours ``N_i`` only; a node with no neighbours gets ``α = 0`` (its
+    output is ``σ(F W_0)``, never NaN). Self-loops are not edges: the ``k = 0`` term carries
+    the node's own feature.
+    """
+
+    def __init__(self, in_dim: int, out_dim: int, hops: int, attention_dim: int) -> None:
+        super().__init__()
+        self.filters = nn.ModuleList(nn.Linear(in_dim, out_dim, bias=(k == 0)) for k in range(hops))
+        self.attention_proj = nn.Linear(in_dim + 2, attention_dim, bias=False)
+        self.attention_vec = nn.Parameter(torch.empty(2, attention_dim))
+        nn.init.normal_(self.attention_vec, std=attention_dim**-0.5)
+
+    def attention(self, f: Tensor, pos: Tensor, adj: Tensor) -> Tensor:
+        """α ``(B, N, N)`` over the edges ``adj`` (rows with no edge are all 0)."""
+        g = self.attention_proj(torch.cat([f, pos], dim=-1))
+        e = (g @ self.attention_vec[0])[:, :, None] + (g @ self.attention_vec[1])[:, None, :]
+        e = F.leaky_relu(e, 0.2).masked_fill(~adj, torch.finfo(e.dtype).min)
+        # Finite fill: an all-masked row gives a finite uniform softmax, zeroed by adj.
+        return torch.softmax(e, dim=-1) * adj
+
+    def forward(self, f: Tensor, pos: Tensor, adj: Tensor, weights: Tensor) -> Tensor:
+        """New node features ``(B, N, out_dim)``; ``weights`` is S (0 off the edges)."""
+        a = self.attention(f, pos, adj) * weights
+        out = self.filters[0](f)
+        x = f
+        for w_k in self.filters[1:]:
+            x = a @ x  # (α ⊙ S)^k F, one 1-hop aggregation at a time
+            out = out + w_k(x)
+        return F.relu(out)
+
+
+# ---------------------------------------------------------------------------- the model
+class IHVINGAT(nn.Module):
+    """IHVIN-GAT and its ablations (``config.variant``); see the module docstring.
+
+    ``forward(maps, positions, types, mask, safe_distances) -> logits (B, N, 9)``. The
+    single-target variants (``"vin"``, ``"hvin"``, ``"ihvin"``) use only ``maps`` (and
+    ``mask``); each bead is then planned alone.
+    """
+
+    def __init__(self, config: IHVINGATConfig | None = None) -> None:
+        super().__init__()
+        self.config = c = config if config is not None else IHVINGATConfig()
+        self.hvin = HVIN(c)
+        self.resnet = LocalResNet(c) if c.uses_resnet else None
+        q = c.q_channels
+        if not c.uses_graph:
+            # Single-target head: the q_channels features of the centre cell (and Feature 2
+            # projected to as many), then a linear layer to the nine actions.
+            self.feature2_proj = nn.Linear(c.resnet_out, q) if c.uses_resnet else None
+            self.fusion = nn.Linear(2 * q if c.uses_resnet else q, N_ACTIONS)
+            self.graph = nn.ModuleList()
+            self.head: nn.Linear | None = None
+        else:
+            # Node feature: the 3×3 patch of Feature 1, flattened, stacked with Feature 2
+            # projected to the same size, then a linear layer (Fig. 5c).
+            self.feature2_proj = nn.Linear(c.resnet_out, 9 * q) if c.uses_resnet else None
+            self.fusion = nn.Linear(18 * q if c.uses_resnet else 9 * q, c.node_dim)
+            dims = [c.node_dim] + [c.graph_dim] * c.graph_layers
+            self.graph = nn.ModuleList(
+                GraphAttentionLayer(dims[i], dims[i + 1], c.graph_hops, c.attention_dim)
+                for i in range(c.graph_layers)
+            )
+            self.head = nn.Linear(c.graph_dim, N_ACTIONS)
+        # s_{i-p} of eq. 9: one raw parameter per unordered type pair (diagonal included).
+        n_pairs = c.n_types * (c.n_types + 1) // 2
+        self.edge_weight_raw = nn.Parameter(torch.zeros(n_pairs)) if c.uses_edge_weights else None
+        rows, cols = torch.triu_indices(c.n_types, c.n_types)
+        pair_index = torch.zeros(c.n_types, c.n_types, dtype=torch.long)
+        pair_index[rows, cols] = torch.arange(n_pairs)
+        pair_index[cols, rows] = torch.arange(n_pairs)
+        self.pair_index: Tensor
+        self.register_buffer("pair_index", pair_index, persistent=False)
+
+    # ------------------------------------------------------------------ parts
+    def edge_weights(self) -> Tensor:
+        """The ``(T, T)`` symmetric table s_{i-p} > 0 with ``max = 1`` (eq. 9).
+
+        All ones for the variants without edge weights.
+        """
+        t = self.config.n_types
+        if self.edge_weight_raw is None:
+            return torch.ones(t, t, device=self.pair_index.device)
+        s = F.softplus(self.edge_weight_raw)
+        return (s / s.max())[self.pair_index]
+
+    def graph_edges(
+        self, positions: Tensor, types: Tensor, mask: Tensor, safe_distances: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """Edges and their weights S of eq. 9.
+
+        Args:
+            positions: ``(B, N, 2)`` bead cells (row, col), float.
+            types: ``(B, N)`` type indices.
+            mask: ``(B, N)`` True for real beads.
+            safe_distances: ``(T, T)`` or ``(B, T, T)`` r_s in cells.
+
+        Returns:
+            ``adj (B, N, N)`` bool (i ≠ j, both real, ``‖x_i − x_j‖ < β·r_s[t_i][t_j]``;
+            without edge weights the radius is ``β·max r_s``) and ``S (B, N, N)`` float
+            (``s[t_i][t_j]`` on the edges, 0 elsewhere).
+        """
+        c = self.config
+        rs = safe_distances.to(positions.dtype)
+        if rs.dim() == 2:
+            rs = rs.expand(positions.shape[0], -1, -1)
+        dist = torch.cdist(positions, positions)
+        if c.uses_edge_weights:
+            t = types.clamp(0, c.n_types - 1)
+            b = torch.arange(positions.shape[0], device=positions.device)[:, None, None]
+            radius = c.beta * rs[b, t[:, :, None], t[:, None, :]]
+        else:
+            radius = c.beta * rs.amax(dim=(1, 2))[:, None, None]
+        n = positions.shape[1]
+        eye = torch.eye(n, dtype=torch.bool, device=positions.device)
+        adj = (dist < radius) & mask[:, :, None] & mask[:, None, :] & ~eye
+        if c.uses_edge_weights:
+            s = self.edge_weights()
+            t = types.clamp(0, c.n_types - 1)
+            weights = s[t[:, :, None], t[:, None, :]] * adj
+        else:
+            weights = adj.to(positions.dtype)
+        return adj, weights
+
+    def node_features(self, maps: Tensor) -> Tensor:
+        """Per-bead features of ``maps (M, 3, H, W)``.
+
+        ``(M, node_dim)`` for the graph variants, ``(M, 9)`` logits for the single-target ones.
+        """
+        c = self.config
+        q = self.hvin(maps)
+        h, w = q.shape[-2:]
+        r0, c0 = h // 2, w // 2
+        if c.uses_graph:
+            local = q[:, :, r0 - 1 : r0 + 2, c0 - 1 : c0 + 2].flatten(1)
+        else:
+            local = q[:, :, r0, c0]
+        if self.resnet is not None and self.feature2_proj is not None:
+            local = torch.cat([local, self.feature2_proj(self.resnet(maps))], dim=1)
+        out = self.fusion(local)
+        return F.relu(out) if c.uses_graph else out
+
+    # ------------------------------------------------------------------ forward
+    def forward(
+        self,
+        maps: Tensor,
+        positions: Tensor | None = None,
+        types: Tensor | None = None,
+        mask: Tensor | None = None,
+        safe_distances: Tensor | None = None,
+    ) -> Tensor:
+        """Action logits ``(B, N, 9)`` for every bead of every scene, in one pass.
+
+        Args:
+            maps: ``(B, N, 3, H, W)`` float observation maps (own position, goal, occupancy).
+            positions: ``(B, N, 2)`` bead cells (row, col); required by the graph variants.
+            types: ``(B, N)`` long type indices; required by the graph variants.
+            mask: ``(B, N)`` bool, True for real beads (default: all real).
+            safe_distances: ``(T, T)`` or ``(B, T, T)`` r_s in cells; required by the graph
+                variants.
+
+        Returns:
+            Logits over :class:`oet_gym.actions.Action`; 0 for padding beads.
+
+        Raises:
+            ValueError: on inconsistent shapes or missing graph inputs.
+        """
+        c = self.config
+        if maps.dim() != 5 or tuple(maps.shape[2:]) != (3, *c.grid_shape):
+            raise ValueError(
+                f"maps must be (B, N, 3, {c.grid_shape[0]}, {c.grid_shape[1]}), "
+                f"got {tuple(maps.shape)}"
+            )
+        b, n = maps.shape[:2]
+        if mask is None:
+            mask = torch.ones(b, n, dtype=torch.bool, device=maps.device)
+        if tuple(mask.shape) != (b, n):
+            raise ValueError(f"mask must be ({b}, {n}), got {tuple(mask.shape)}")
+        mask = mask.bool()
+        feats = self.node_features(maps[mask])
+        nodes = feats.new_zeros(b, n, feats.shape[-1])
+        nodes[mask] = feats
+        if not c.uses_graph:
+            return nodes
+        if positions is None or types is None or safe_distances is None:
+            raise ValueError(f"variant {c.variant!r} needs positions, types and safe_distances")
+        if tuple(positions.shape) != (b, n, 2) or tuple(types.shape) != (b, n):
+            raise ValueError(
+                f"positions must be ({b}, {n}, 2) and types ({b}, {n}), got "
+                f"{tuple(positions.shape)} and {tuple(types.shape)}"
+            )
+        t = c.n_types
+        if tuple(safe_distances.shape[-2:]) != (t, t) or safe_distances.dim() not in (2, 3):
+            raise ValueError(
+                f"safe_distances must be ({t}, {t}) or (B, {t}, {t}), "
+                f"got {tuple(safe_distances.shape)}"
+            )
+        pos = positions.to(nodes.dtype)
+        adj, weights = self.graph_edges(pos, types.long(), mask, safe_distances)
+        pos_scaled = pos / float(max(c.grid_shape))
+        x = nodes
+        for layer in self.graph:
+            x = layer(x, pos_scaled, adj, weights)
+        head = self.head
+        if head is None:  # unreachable: every graph variant builds a head
+            raise RuntimeError("graph variant without an output head")
+        return head(x) * mask[:, :, None]
+
+    def action_probabilities(self, *args: Tensor | None, **kwargs: Tensor | None) -> Tensor:
+        """Softmax of :meth:`forward` over the nine actions (uniform for padding beads)."""
+        return torch.softmax(self(*args, **kwargs), dim=-1)
+
+    # ------------------------------------------------------------------ checkpoints
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the config (as JSON text) and the ``state_dict`` to ``path`` (``torch.save``)."""
+        torch.save(
+            {
+                "format": CHECKPOINT_FORMAT,
+                "config": json.dumps(self.config.to_dict()),
+                "state_dict": self.state_dict(),
+            },
+            Path(path),
+        )
+
+    @classmethod
+    def load(
+        cls,
+        path: str | os.PathLike[str],
+        config: IHVINGATConfig | None = None,
+        map_location: str | torch.device = "cpu",
+    ) -> IHVINGAT:
+        """Rebuild a model from :meth:`save`'s file (``torch.load(weights_only=True)``).
+
+        Args:
+            path: The checkpoint.
+            config: If given, the checkpoint's config must equal it.
+            map_location: Device for the tensors.
+
+        Raises:
+            CheckpointError: (a ``ValueError``) if the file is unreadable (truncated,
+                corrupt), not an IHVIN-GAT checkpoint, of another config than ``config``, or
+                its weights do not fit the architecture its config describes; the message
+                names the field, key or shape that differs.
+        """
+        path = Path(path)
+        try:
+            blob = torch.load(path, map_location=map_location, weights_only=True)
+        except FileNotFoundError:
+            raise
+        except (RuntimeError, EOFError, OSError, ValueError, zipfile.BadZipFile) as err:
+            raise CheckpointError(
+                f"{path}: not a readable checkpoint (truncated or corrupt?): {err}"
+            ) from err
+        except Exception as err:  # the unpickler raises assorted types on corrupt data
+            raise CheckpointError(f"{path}: not a readable checkpoint: {err!r}") from err
+        if not isinstance(blob, dict) or blob.get("format") != CHECKPOINT_FORMAT:
+            found = blob.get("format") if isinstance(blob, dict) else type(blob).__name__
+            raise CheckpointError(
+                f"{path}: not an IHVIN-GAT checkpoint (format {found!r}, "
+                f"expected {CHECKPOINT_FORMAT!r})"
+            )
+        try:
+            saved = IHVINGATConfig.from_dict(json.loads(blob["config"]))
+        except (KeyError, TypeError, ValueError) as err:
+            raise CheckpointError(f"{path}: bad config in checkpoint: {err}") from err
+        if config is not None and saved != config:
+            diffs = _config_diffs(saved, config)
+            raise CheckpointError(f"{path}: checkpoint config differs from the expected: {diffs}")
+        model = cls(saved)
+        state = blob.get("state_dict")
+        if not isinstance(state, dict):
+            raise CheckpointError(f"{path}: checkpoint has no state_dict")
+        _check_state(path, model.state_dict(), state)
+        model.load_state_dict(state)
+        return model.to(map_location)
+
+
+def _config_diffs(saved: IHVINGATConfig, expected: IHVINGATConfig) -> str:
+    a, b = saved.to_dict(), expected.to_dict()
+    return "; ".join(f"{k}: checkpoint {a[k]!r}, expected {b[k]!r}" for k in a if a[k] != b[k])
+
+
+def _check_state(path: Path, expected: dict[str, Any], state: dict[str, Any]) -> None:
+    missing = sorted(set(expected) - set(state))
+    unexpected = sorted(set(state) - set(expected))
+    problems = []
+    if missing:
+        problems.append(f"missing keys {missing[:5]}{' …' if len(missing) > 5 else ''}")
+    if unexpected:
+        problems.append(f"unexpected keys {unexpected[:5]}{' …' if len(unexpected) > 5 else ''}")
+    for key in sorted(set(expected) & set(state)):
+        got = state[key]
+        if not isinstance(got, Tensor) or got.shape != expected[key].shape:
+            shape = tuple(got.shape) if isinstance(got, Tensor) else type(got).__name__
+            want = tuple(expected[key].shape)
+            problems.append(f"{key}: shape {shape} in checkpoint, {want} in model")
+    if problems:
+        raise CheckpointError(
+            f"{path}: weights do not match the architecture of its config: " + "; ".join(problems)
+        )

@@ -1,0 +1,337 @@
+"""The IHVIN-GAT model: shapes, masking, graph edges, variants, checkpoints, a tiny overfit."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from oet_agents.ihvin import (
+    GRAPH_VARIANTS,
+    IHVINGAT,
+    VARIANTS,
+    CheckpointError,
+    IHVINGATConfig,
+    inputs_from_env,
+    pad_scenes,
+)
+from oet_gym.actions import ACTION_DELTAS, N_ACTIONS
+
+torch.set_num_threads(2)
+
+#: Small sizes so the whole file runs in seconds.
+SMALL = IHVINGATConfig(
+    grid_shape=(16, 16),
+    reward_hidden=8,
+    vi_iterations=(3, 3, 3),
+    resnet_stem=8,
+    resnet_bottleneck=8,
+    resnet_out=16,
+    resnet_blocks=2,
+    node_dim=32,
+    graph_dim=32,
+    attention_dim=8,
+)
+RS = torch.tensor([[2.0, 2.3, 2.6], [2.3, 2.6, 2.9], [2.6, 2.9, 3.1]])
+
+
+def make_model(variant: str = "ihvin-gat", seed: int = 0, **kw: object) -> IHVINGAT:
+    torch.manual_seed(seed)
+    model = IHVINGAT(dataclasses.replace(SMALL, variant=variant, **kw))
+    if model.edge_weight_raw is not None:
+        with torch.no_grad():  # distinct per-pair weights, so the tests see them
+            model.edge_weight_raw.copy_(torch.linspace(-1.0, 1.0, model.edge_weight_raw.numel()))
+    return model.eval()
+
+
+def scene(b: int, n: int, seed: int = 0, spread: float = 16.0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    return {
+        "maps": (torch.rand(b, n, 3, 16, 16, generator=g) > 0.7).float(),
+        "positions": torch.rand(b, n, 2, generator=g) * spread,
+        "types": torch.randint(0, 3, (b, n), generator=g),
+        "mask": torch.ones(b, n, dtype=torch.bool),
+        "safe_distances": RS,
+    }
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 25, 60])
+def test_shapes_and_no_nan(n):
+    model = make_model()
+    with torch.no_grad():
+        logits = model(**scene(2, n, seed=n))
+        probs = model.action_probabilities(**scene(2, n, seed=n))
+    assert logits.shape == (2, n, N_ACTIONS)
+    assert torch.isfinite(logits).all()
+    torch.testing.assert_close(probs.sum(-1), torch.ones(2, n))
+
+
+def test_isolated_nodes_no_nan_in_forward_and_backward():
+    model = make_model().train()
+    inp = scene(1, 5)
+    inp["positions"] = torch.tensor([[[0.0, 0.0], [0, 1000], [1000, 0], [1000, 1000], [500, 500]]])
+    adj, _ = model.graph_edges(inp["positions"], inp["types"], inp["mask"], RS)
+    assert not adj.any()
+    logits = model(**inp)
+    assert torch.isfinite(logits).all()
+    logits.logsumexp(-1).sum().backward()
+    for name, p in model.named_parameters():
+        assert p.grad is None or torch.isfinite(p.grad).all(), name
+
+
+def test_padding_does_not_change_real_beads():
+    model = make_model()
+    real = scene(1, 6, seed=3)
+    padded = {k: v.clone() for k, v in real.items()}
+    extra = scene(1, 4, seed=4)
+    for key in ("maps", "positions", "types", "mask"):
+        padded[key] = torch.cat([real[key], extra[key]], dim=1)
+    padded["mask"][0, 6:] = False
+    padded["positions"][0, 6:] = real["positions"][0, :4]  # padding right on top of real beads
+    with torch.no_grad():
+        a = model(**real)
+        b = model(**padded)
+    torch.testing.assert_close(b[:, :6], a, rtol=1e-5, atol=1e-5)
+    assert (b[:, 6:] == 0).all()
+
+
+def test_pad_scenes_matches_separate_scenes():
+    model = make_model()
+    s1, s2 = scene(1, 3, seed=1), scene(1, 5, seed=2)
+    batch = pad_scenes([s1, s2])
+    assert batch["maps"].shape == (2, 5, 3, 16, 16)
+    assert batch["mask"].tolist() == [[True] * 3 + [False] * 2, [True] * 5]
+    with torch.no_grad():
+        out = model(**batch)
+        torch.testing.assert_close(out[0, :3], model(**s1)[0], rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(out[1], model(**s2)[0], rtol=1e-5, atol=1e-5)
+
+
+def test_edges_exactly_inside_beta_rs():
+    model = make_model()
+    beta = model.config.beta
+    # Bead 0 of type 0 at the origin; beads of type 1 just inside / on / outside 4·r_s[0][1].
+    r = beta * RS[0, 1].item()
+    pos = torch.tensor([[[0.0, 0.0], [r - 1e-3, 0.0], [0.0, r], [0.0, -(r + 1e-3)]]])
+    types = torch.tensor([[0, 1, 1, 1]])
+    mask = torch.ones(1, 4, dtype=torch.bool)
+    adj, weights = model.graph_edges(pos, types, mask, RS)
+    assert adj[0, 0].tolist() == [False, True, False, False]
+    assert adj[0, :, 0].tolist() == [False, True, False, False]  # symmetric
+    assert not adj[0].diagonal().any()
+    s = model.edge_weights()
+    assert weights[0, 0, 1] == s[0, 1]
+    assert weights[0, 0, 2] == 0
+    # The same distance between two type-2 beads is inside 4·r_s[2][2] (larger r_s).
+    adj2, _ = model.graph_edges(pos[:, :2], torch.tensor([[2, 2]]), mask[:, :2], RS)
+    assert adj2[0, 0, 1]
+
+
+def test_noweights_variants_use_one_radius_and_unit_weights():
+    model = make_model("ihvin-gat-noweights")
+    r = model.config.beta * RS.max().item()
+    pos = torch.tensor([[[0.0, 0.0], [r - 1e-3, 0.0], [0.0, r + 1e-3]]])
+    adj, weights = model.graph_edges(pos, torch.tensor([[0, 0, 0]]), torch.ones(1, 3).bool(), RS)
+    assert adj[0, 0].tolist() == [False, True, False]
+    assert weights[0, 0, 1] == 1.0
+    assert model.edge_weight_raw is None
+
+
+def test_edge_weights_symmetric_positive_max_one():
+    model = make_model()
+    s = model.edge_weights()
+    assert s.shape == (3, 3)
+    torch.testing.assert_close(s, s.T)
+    assert (s > 0).all()
+    assert s.max().item() == pytest.approx(1.0)
+    assert len(torch.unique(s)) == 6  # one weight per unordered type pair
+    assert model.edge_weight_raw is not None and model.edge_weight_raw.numel() == 6
+    # Still max 1 after a gradient step.
+    model.train()
+    opt = torch.optim.SGD(model.parameters(), lr=1.0)
+    model(**scene(1, 8, spread=6.0)).sum().backward()
+    opt.step()
+    assert model.edge_weights().max().item() == pytest.approx(1.0)
+
+
+def test_edge_weights_scale_the_aggregation():
+    model = make_model()
+    inp = scene(1, 6, spread=5.0)
+    with torch.no_grad():
+        a = model(**inp)
+        model.edge_weight_raw.copy_(torch.tensor([5.0, -5, -5, -5, -5, -5]))
+        b = model(**inp)
+    assert not torch.allclose(a, b)
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_every_variant_builds_and_runs(variant):
+    model = make_model(variant)
+    with torch.no_grad():
+        out = model(**scene(2, 4))
+    assert out.shape == (2, 4, N_ACTIONS)
+    assert torch.isfinite(out).all()
+    assert (model.resnet is not None) == (variant in ("ihvin", "ihvin-gat", "ihvin-gat-noweights"))
+    assert (len(model.graph) > 0) == (variant in GRAPH_VARIANTS)
+    assert len(model.hvin.levels) == (1 if variant == "vin" else 3)
+
+
+def test_single_target_variants_plan_each_bead_alone():
+    model = make_model("ihvin")
+    inp = scene(1, 5, spread=3.0)
+    with torch.no_grad():
+        together = model(**inp)
+        alone = model(inp["maps"][:, 2:3])
+    torch.testing.assert_close(together[:, 2:3], alone, rtol=1e-5, atol=1e-5)
+
+
+def test_graph_variants_need_graph_inputs():
+    model = make_model()
+    with pytest.raises(ValueError, match="positions, types and safe_distances"):
+        model(scene(1, 2)["maps"])
+    with pytest.raises(ValueError, match=r"maps must be \(B, N, 3, 16, 16\)"):
+        model(torch.zeros(1, 2, 3, 8, 8))
+
+
+@pytest.mark.parametrize("variant", GRAPH_VARIANTS)
+def test_permutation_equivariance(variant):
+    model = make_model(variant)
+    inp = scene(1, 12, seed=7, spread=8.0)
+    perm = torch.randperm(12, generator=torch.Generator().manual_seed(1))
+    permuted = dict(inp)
+    for key in ("maps", "positions", "types", "mask"):
+        permuted[key] = inp[key][:, perm]
+    with torch.no_grad():
+        a = model(**inp)
+        b = model(**permuted)
+    torch.testing.assert_close(b, a[:, perm], rtol=1e-5, atol=1e-5)
+
+
+def test_graph_changes_outputs_with_neighbours():
+    model = make_model()
+    inp = scene(1, 2, spread=0.0)
+    inp["positions"] = torch.tensor([[[5.0, 5.0], [6.0, 6.0]]])
+    far = dict(inp, positions=torch.tensor([[[5.0, 5.0], [500.0, 500.0]]]))
+    with torch.no_grad():
+        assert not torch.allclose(model(**inp)[0, 0], model(**far)[0, 0])
+
+
+@pytest.mark.parametrize("variant", ["ihvin-gat", "vin"])
+def test_save_load_identical_outputs(tmp_path, variant):
+    model = make_model(variant, seed=3)
+    path = tmp_path / "m.pt"
+    model.save(path)
+    loaded = IHVINGAT.load(path).eval()
+    assert loaded.config == model.config
+    inp = scene(2, 9)
+    with torch.no_grad():
+        assert torch.equal(model(**inp), loaded(**inp))
+    IHVINGAT.load(path, config=model.config)  # the expected config matches
+
+
+def test_truncated_and_corrupt_checkpoints_rejected(tmp_path):
+    model = make_model()
+    path = tmp_path / "m.pt"
+    model.save(path)
+    data = path.read_bytes()
+    trunc = tmp_path / "trunc.pt"
+    trunc.write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match=r"trunc\.pt: not a readable checkpoint"):
+        IHVINGAT.load(trunc)
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        IHVINGAT.load(junk)
+
+
+def test_other_architecture_rejected(tmp_path):
+    model = make_model()
+    path = tmp_path / "m.pt"
+    model.save(path)
+    other = dataclasses.replace(SMALL, variant="hvin-gat-noweights")
+    with pytest.raises(CheckpointError, match="variant: checkpoint 'ihvin-gat', expected"):
+        IHVINGAT.load(path, config=other)
+    # A checkpoint whose weights do not fit its own config: names the key and the shapes.
+    blob = torch.load(path, weights_only=True)
+    blob["state_dict"]["head.weight"] = torch.zeros(9, 7)
+    del blob["state_dict"]["head.bias"]
+    torch.save(blob, path)
+    with pytest.raises(CheckpointError, match=r"head\.weight: shape \(9, 7\) in checkpoint"):
+        IHVINGAT.load(path)
+    with pytest.raises(CheckpointError, match=r"missing keys \['head\.bias'\]"):
+        IHVINGAT.load(path)
+    # A plain state_dict is not a checkpoint of this format.
+    torch.save(model.state_dict(), path)
+    with pytest.raises(CheckpointError, match="not an IHVIN-GAT checkpoint"):
+        IHVINGAT.load(path)
+
+
+def test_config_validation_names_the_field():
+    with pytest.raises(ValueError, match="variant must be one of"):
+        IHVINGATConfig(variant="gat")
+    with pytest.raises(ValueError, match="grid_shape"):
+        IHVINGATConfig(grid_shape=(30, 32))
+    with pytest.raises(ValueError, match="graph_hops"):
+        IHVINGATConfig(graph_hops=0)
+    with pytest.raises(ValueError, match="beta"):
+        IHVINGATConfig(beta=1.0)
+    with pytest.raises(ValueError, match="unknown keys"):
+        IHVINGATConfig.from_dict({**SMALL.to_dict(), "dropout": 0.1})
+    assert IHVINGATConfig.from_dict(SMALL.to_dict()) == SMALL
+
+
+def test_inputs_from_env():
+    from oet_gym.envs.parallel import parallel_env
+
+    env = parallel_env(bead_counts=(2, 2, 2))
+    obs, infos = env.reset(seed=0)
+    inp = inputs_from_env(obs, infos)
+    agents = list(obs)
+    snap = infos[agents[0]]["snapshot"]
+    h, w = snap.grid_shape
+    assert inp["maps"].shape == (1, len(agents), 3, h, w)
+    assert inp["maps"].dtype == torch.float32
+    np.testing.assert_array_equal(inp["positions"][0].numpy(), snap.cells)
+    np.testing.assert_array_equal(inp["types"][0].numpy(), snap.agent_types)
+    np.testing.assert_allclose(inp["safe_distances"].numpy(), snap.safe_distances / snap.cell_um)
+    model = IHVINGAT(dataclasses.replace(SMALL, grid_shape=(h, w))).eval()
+    with torch.no_grad():
+        probs = model.action_probabilities(**inp)
+    assert probs.shape == (1, len(agents), N_ACTIONS)
+    with pytest.raises(ValueError, match="no agents"):
+        inputs_from_env({}, {})
+
+
+def goal_scenes(b: int, n: int, seed: int) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+    """Scenes whose label is the move towards the goal dot (learnable from the maps)."""
+    g = torch.Generator().manual_seed(seed)
+    inp = scene(b, n, seed=seed, spread=10.0)
+    maps = torch.zeros(b, n, 3, 16, 16)
+    maps[:, :, 0, 8, 8] = 1.0
+    goal = torch.randint(0, 16, (b, n, 2), generator=g)
+    bi, ni = torch.meshgrid(torch.arange(b), torch.arange(n), indexing="ij")
+    maps[bi, ni, 1, goal[..., 0], goal[..., 1]] = 1.0
+    maps[:, :, 2] = (torch.rand(b, n, 16, 16, generator=g) > 0.9).float()
+    inp["maps"] = maps
+    deltas = torch.tensor(ACTION_DELTAS.tolist())
+    step = torch.sign(goal - 8)
+    labels = ((step[..., None, :] == deltas).all(-1)).float().argmax(-1)
+    return inp, labels
+
+
+def test_tiny_overfit_lowers_the_loss():
+    torch.manual_seed(0)
+    model = IHVINGAT(SMALL).train()
+    inp, labels = goal_scenes(30, 10, seed=11)  # 300 samples
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+    losses = []
+    for _ in range(50):
+        logits = model(**inp).reshape(-1, N_ACTIONS)
+        loss = torch.nn.functional.cross_entropy(logits, labels.ravel())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.85 * losses[0], losses[::10]
