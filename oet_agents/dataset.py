@@ -70,6 +70,7 @@ SHARD_KEYS: dict[str, tuple[str, str]] = {
     "case_rs_cells": ("float32", "(C, T, T) safe distances r_s in cells"),
     "case_success": ("bool", "(C,) every bead arrived"),
     "case_steps": ("int32", "(C,) env steps of the episode"),
+    "case_timeouts": ("int16", "(C,) planning calls that hit the expert's time limit"),
     "step_case": ("int32", "(K,) row of the step's case"),
     "step_t": ("int32", "(K,) env step index (0 = after reset)"),
     "step_bead_start": ("int64", "(K + 1,) the step's beads are rows [start[k], start[k+1])"),

@@ -165,6 +165,9 @@ class GenerationSpec:
         seed: Base seed of every case seed.
         cases: Cases per split, ``{"train": n, "val": n, "test": n}`` (paper: 1000/150/350).
         shard_size: Cases per shard.
+        time_limit_s: The expert's budget per planning call. Larger than the policy's own
+            default (1 s) so that time-outs, whose outcome depends on the machine's speed,
+            stay rare; shards count them in ``case_timeouts``.
     """
 
     sampler: TaskSampler = field(default_factory=TaskSampler)
@@ -174,6 +177,7 @@ class GenerationSpec:
         default_factory=lambda: {"train": 1000, "val": 150, "test": 350}
     )
     shard_size: int = 25
+    time_limit_s: float = 10.0
 
     def __post_init__(self) -> None:
         if self.policy not in ("cbs", "ecbs", "pa"):
@@ -186,6 +190,8 @@ class GenerationSpec:
             )
         if not isinstance(self.shard_size, int) or self.shard_size < 1:
             raise ValueError(f"shard_size={self.shard_size!r} is invalid: allowed >= 1")
+        if not self.time_limit_s > 0:
+            raise ValueError(f"time_limit_s={self.time_limit_s!r} is invalid: allowed > 0")
         if not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed={self.seed!r} is invalid: allowed an integer >= 0")
 
@@ -197,6 +203,7 @@ class GenerationSpec:
             "seed": self.seed,
             "cases": {s: int(self.cases.get(s, 0)) for s in SPLITS},
             "shard_size": self.shard_size,
+            "time_limit_s": self.time_limit_s,
         }
 
     @classmethod
@@ -208,6 +215,7 @@ class GenerationSpec:
             seed=int(data["seed"]),
             cases={s: int(n) for s, n in data["cases"].items()},
             shard_size=int(data["shard_size"]),
+            time_limit_s=float(data["time_limit_s"]),
         )
 
 
@@ -260,18 +268,19 @@ def rollout_case(spec: GenerationSpec, split: str, index: int) -> dict[str, Any]
 
     Returns:
         ``{"seed", "counts", "impurities", "pattern", "rs_cells", "success", "steps",
-        "records"}``; each record is ``(snapshot, [(agent_index, observation, action),
+        "timeouts", "records"}``; each record is ``(snapshot, [(agent_index, observation, action),
         ...])`` for one decision: the beads still active, in agent order (a parallel env
         also hands over the final observation of a bead that just finished; it is left out).
     """
     import oet_gym
-    from oet_agents import make_policy, run_episode
+    from oet_agents import run_episode
+    from oet_agents.expert import ExpertPolicy
 
     seq = case_seed(spec.seed, split, index)
     config = spec.sampler.sample(np.random.default_rng(seq))
     reset_seed = _reset_seed(seq)
     env = oet_gym.parallel_env(config)
-    policy = make_policy(spec.policy)
+    policy = ExpertPolicy(spec.policy, time_limit_s=spec.time_limit_s)  # = make_policy(...)
     records: list[tuple[Any, list[tuple[int, Mapping[str, Any], int]]]] = []
 
     def record(observations: Mapping[str, Any], infos: Mapping[str, Any], actions: Any) -> None:
@@ -297,6 +306,10 @@ def rollout_case(spec: GenerationSpec, split: str, index: int) -> dict[str, Any]
         "rs_cells": np.asarray(first.safe_distances / first.cell_um, dtype=np.float32),
         "success": metrics.success,
         "steps": metrics.steps,
+        "timeouts": sum(
+            any(a.get("status") == "timeout" for a in result.attempts) or result.status == "timeout"
+            for _, result in policy.history
+        ),
         "records": records,
     }
 
@@ -350,6 +363,7 @@ def _pack(shard: ShardSpec, cases: Sequence[dict[str, Any]]) -> dict[str, np.nda
         "case_rs_cells": np.stack([c["rs_cells"] for c in cases]).astype(np.float32),
         "case_success": np.array([c["success"] for c in cases], bool),
         "case_steps": np.array([c["steps"] for c in cases], np.int32),
+        "case_timeouts": np.array([c["timeouts"] for c in cases], np.int16),
         "step_case": np.array(step_case, np.int32),
         "step_t": np.array(step_t, np.int32),
         "step_bead_start": np.array(bead_start, np.int64),
@@ -376,6 +390,7 @@ class ShardResult:
     data: bytes
     samples: int
     steps: int
+    timeouts: int = 0
 
     def entry(self) -> ShardEntry:
         """The manifest entry of this shard (checksum of :attr:`data`)."""
@@ -397,7 +412,13 @@ def build_shard(shard: ShardSpec) -> ShardResult:
     """Roll out the shard's cases and serialise them (pure: same spec, same bytes)."""
     cases = [rollout_case(shard.spec, shard.split, i) for i in range(*shard.cases)]
     arrays = _pack(shard, cases)
-    return ShardResult(shard, shard_bytes(arrays), len(arrays["action"]), len(arrays["step_t"]))
+    return ShardResult(
+        shard,
+        shard_bytes(arrays),
+        len(arrays["action"]),
+        len(arrays["step_t"]),
+        int(arrays["case_timeouts"].sum()),
+    )
 
 
 @dataclass
@@ -410,6 +431,7 @@ class GenerationReport:
         skipped: Shard files found done and kept.
         samples: Samples per split in the whole data set.
         seconds: Wall time of this call.
+        timeouts: Planning calls that hit the expert's time limit in the shards made.
     """
 
     root: Path
@@ -417,6 +439,7 @@ class GenerationReport:
     skipped: list[str]
     samples: dict[str, int]
     seconds: float
+    timeouts: int = 0
 
 
 def _manifest(spec: GenerationSpec, entries: Mapping[str, ShardEntry]) -> dict[str, Any]:
@@ -562,6 +585,7 @@ def generate(
     todo = [s for s in planned if s.file not in done]
     _write_manifest(root, spec, done)
     made = []
+    timeouts = 0
     total = sum(s.cases[1] - s.cases[0] for s in planned)
     bar = tqdm(total=total, desc="expert data set", unit="case", disable=not progress)
     bar.update(total - sum(s.cases[1] - s.cases[0] for s in todo))
@@ -574,9 +598,10 @@ def generate(
         done[result.shard.file] = result.entry()
         _write_manifest(root, spec, done)
         made.append(result.shard.file)
+        timeouts += result.timeouts
         bar.update(result.shard.cases[1] - result.shard.cases[0])
         if on_shard is not None:
             on_shard(result)
     bar.close()
     samples = {s: sum(e.samples for e in done.values() if e.split == s) for s in SPLITS}
-    return GenerationReport(root, made, skipped, samples, time.perf_counter() - t0)
+    return GenerationReport(root, made, skipped, samples, time.perf_counter() - t0, timeouts)

@@ -345,6 +345,11 @@ def _dataset(args: argparse.Namespace) -> int:
         f"{report.root} ({report.seconds:.1f} s); samples: {samples}"
         + (f"; {rate:.0f} samples/s" if report.made else "")
     )
+    if report.timeouts:
+        print(
+            f"note: {report.timeouts} planning calls hit the expert's time limit; those "
+            "episodes depend on the machine's speed (see case_timeouts in the shards)"
+        )
     return 0
 
 

@@ -72,7 +72,8 @@ def _direct_rollout(split, index):
                 continue  # a bead that just finished: its action does not matter
             rows.append((snap.step, snap.index(agent), observations[agent], actions[agent], snap))
 
-    run_episode(env, make_policy(SPEC.policy), seed=_reset_seed(seq), on_decision=hook)
+    expert = make_policy(SPEC.policy, time_limit_s=SPEC.time_limit_s)
+    run_episode(env, expert, seed=_reset_seed(seq), on_decision=hook)
     return rows
 
 
@@ -121,6 +122,7 @@ def test_manifest_lists_every_shard_with_counts_and_checksums(serial):
         arrays = read_shard(path)
         assert entry["samples"] == len(arrays["action"]) and entry["steps"] == len(arrays["step_t"])
         np.testing.assert_array_equal(arrays["case_index"], np.arange(*entry["cases"]))
+        assert not arrays["case_timeouts"].any()
     for split, n in SPEC.cases.items():
         assert manifest["splits"][split]["cases"] == n
     # Disjoint splits: no reset seed repeats across the data set.
@@ -269,3 +271,16 @@ def test_ray_tasks_write_the_same_shards(serial, tmp_path):
     report = generate(tmp_path, SPEC, ray_address="local", progress=False)
     assert sorted(report.made) == FILES
     assert _bytes(tmp_path) == _bytes(serial)
+
+
+def test_torch_loader_workers_share_the_shards(serial):
+    torch = pytest.importorskip("torch")
+    from oet_agents.dataset_torch import TorchExpertDataset
+
+    ds = TorchExpertDataset(serial, "train", shuffle=True, buffer_size=4)
+    loader = torch.utils.data.DataLoader(ds, batch_size=8, num_workers=2)
+    batches = list(loader)
+    assert sum(len(b["action"]) for b in batches) == len(ds)
+    assert batches[0]["maps"].dtype == torch.float32 and batches[0]["maps"].shape[1:] == (3, 16, 16)
+    serial_actions = sorted(s["action"] for s in ExpertDataset(serial, "train").samples())
+    assert sorted(torch.cat([b["action"] for b in batches]).tolist()) == serial_actions
