@@ -193,6 +193,12 @@ def test_graph_variants_need_graph_inputs():
         model(scene(1, 2)["maps"])
     with pytest.raises(ValueError, match=r"maps must be \(B, N, 3, 16, 16\)"):
         model(torch.zeros(1, 2, 3, 8, 8))
+    bad = scene(1, 2)
+    bad["types"] = torch.tensor([[0, 3]])
+    with pytest.raises(ValueError, match=r"types must lie in \[0, 3\)"):
+        model(**bad)
+    bad["mask"] = torch.tensor([[True, False]])  # a padding bead's type is ignored
+    assert torch.isfinite(model(**bad)).all()
 
 
 @pytest.mark.parametrize("variant", GRAPH_VARIANTS)

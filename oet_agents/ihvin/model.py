@@ -270,8 +270,8 @@ class IHVINGAT(nn.Module):
         if rs.dim() == 2:
             rs = rs.expand(positions.shape[0], -1, -1)
         dist = torch.cdist(positions, positions)
+        t = types
         if c.uses_edge_weights:
-            t = types.clamp(0, c.n_types - 1)
             b = torch.arange(positions.shape[0], device=positions.device)[:, None, None]
             radius = c.beta * rs[b, t[:, :, None], t[:, None, :]]
         else:
@@ -281,7 +281,6 @@ class IHVINGAT(nn.Module):
         adj = (dist < radius) & mask[:, :, None] & mask[:, None, :] & ~eye
         if c.uses_edge_weights:
             s = self.edge_weights()
-            t = types.clamp(0, c.n_types - 1)
             weights = s[t[:, :, None], t[:, None, :]] * adj
         else:
             weights = adj.to(positions.dtype)
@@ -360,8 +359,12 @@ class IHVINGAT(nn.Module):
                 f"safe_distances must be ({t}, {t}) or (B, {t}, {t}), "
                 f"got {tuple(safe_distances.shape)}"
             )
+        real_types = types[mask]
+        if real_types.numel() and (real_types.min() < 0 or real_types.max() >= t):
+            raise ValueError(f"types must lie in [0, {t}), got {real_types.unique().tolist()}")
         pos = positions.to(nodes.dtype)
-        adj, weights = self.graph_edges(pos, types.long(), mask, safe_distances)
+        types = types.long().masked_fill(~mask, 0)  # padding may carry any type
+        adj, weights = self.graph_edges(pos, types, mask, safe_distances)
         pos_scaled = pos / float(max(c.grid_shape))
         x = nodes
         for layer in self.graph:
