@@ -30,6 +30,7 @@ nav:
   - Policies:
       - Expert planners: planners.md
       - Evaluation: evaluation.md
+      - Expert data set: dataset.md
       - IHVIN-GAT model: ihvin_gat.md
   - Real rig: rig.md
   - Benchmarks: benchmarks.md
