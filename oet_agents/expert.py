@@ -53,6 +53,7 @@ class ExpertPolicy(BasePolicy):
         fallback: bool = True,
         debris_margin_um: float = 5.0,
         safety_margin_um: float = 1.0,
+        node_limit: int = 1_000_000,
         debug: bool = False,
         seed: int | None = None,
     ) -> None:
@@ -68,6 +69,9 @@ class ExpertPolicy(BasePolicy):
                 r_s are quasi-static (traps brought together slowly); two traps moving in
                 parallel just outside r_s can still lose a bead on the physics backend
                 (seen for two 20 µm beads moving side by side 31.6 µm apart, r_s 31.0 µm).
+            node_limit: High-level node limit of CBS / ECBS per planning call. With a
+                generous ``time_limit_s`` it makes the expert's choices independent of
+                the machine's speed (time-outs depend on the wall clock).
             debug: Validate every plan with the independent validator.
             seed: Seed of the greedy fallback's generator.
         """
@@ -81,6 +85,9 @@ class ExpertPolicy(BasePolicy):
         if not safety_margin_um >= 0:
             raise ValueError(f"safety_margin_um={safety_margin_um!r} is invalid: allowed >= 0")
         self.safety_margin_um = float(safety_margin_um)
+        if not (isinstance(node_limit, int) and node_limit >= 1):
+            raise ValueError(f"node_limit={node_limit!r} is invalid: allowed an integer >= 1")
+        self.node_limit = node_limit
         self.method = method
         self.time_limit_s = float(time_limit_s)
         self.w = float(w)
@@ -155,6 +162,7 @@ class ExpertPolicy(BasePolicy):
             _hold_blocked_goals(problem),
             self.method,  # type: ignore[arg-type]
             time_limit_s=self.time_limit_s,
+            node_limit=self.node_limit,
             w=self.w,
             fallback=self.fallback,
             debug=self.debug,

@@ -110,5 +110,18 @@ def test_bad_expert_arguments():
         make_policy("cbs", time_limit_s=0)
     with pytest.raises(ValueError, match="debris_margin_um"):
         make_policy("ecbs", debris_margin_um=-1)
+    with pytest.raises(ValueError, match="node_limit"):
+        make_policy("cbs", node_limit=0)
     with pytest.raises(ValueError, match="unknown policy"):
         make_policy("cbs2")
+
+
+def test_node_limit_makes_the_expert_independent_of_the_clock():
+    # with a node limit well inside a generous time limit, two runs choose the same plans
+    cfg = dict(SMALL, goal_assignment="once")
+    runs = []
+    for _ in range(2):
+        policy = make_policy("cbs", time_limit_s=60.0, node_limit=50)
+        m = run_episode(oet_gym.parallel_env(**cfg), policy, seed=3)
+        runs.append((m.path_lengths, [(s, r.solver, r.status) for s, r in policy.history]))
+    assert runs[0] == runs[1]
