@@ -8,6 +8,7 @@ from oet_agents.baselines import GreedyPolicy, RandomPolicy
 from oet_agents.evaluation import EvaluationResult, evaluate
 from oet_agents.metrics import EpisodeMetrics, run_episode
 from oet_agents.policy import BasePolicy, Policy, make_policy, register_policy
+from oet_agents.shield import ShieldedPolicy
 
 __all__ = [
     "BasePolicy",
@@ -16,6 +17,7 @@ __all__ = [
     "GreedyPolicy",
     "Policy",
     "RandomPolicy",
+    "ShieldedPolicy",
     "evaluate",
     "make_policy",
     "register_policy",

@@ -94,7 +94,7 @@ def make_policy(name_or_path: str, **kwargs: Any) -> Policy:
     Raises:
         ValueError: for an unknown name (the message lists the known ones).
     """
-    from oet_agents import baselines, expert  # noqa: F401 - registers the built-in policies
+    from oet_agents import baselines, expert, shield  # noqa: F401 - registers the built-ins
 
     try:
         factory = _REGISTRY[name_or_path]

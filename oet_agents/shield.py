@@ -1,0 +1,155 @@
+"""The safety shield of the paper's Algorithm 1, around any policy.
+
+Before the actions of a step are executed, the joint move is checked against the task's
+constraints, read from the snapshot alone:
+
+* a trap may not leave the workspace or end on a cell its bead may not occupy (the wall
+  margin, static obstacles, debris inflated by the bead radius, the footprint of a bead
+  that has arrived);
+* no two traps may come closer than their safe distance r_s at any moment of the move
+  (the env's own predicate, :func:`oet_gym.safe_distance.conflict_pairs` with the move's
+  end points; arrived beads take part as fixed traps).
+
+The repair ("update actions A_t via expert algorithm" in Algorithm 1): the actions of the
+beads involved in a violation are replaced by the expert's actions for those beads; if the
+mixed joint move still breaks a constraint, every bead takes the expert's action (the
+expert's joint move is conflict-free whenever it has a plan); if even that fails (the
+expert found no plan), the offending beads stop. The shield counts the steps it changed
+and the actions it replaced.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from oet_agents.policy import Policy, make_policy, register_policy
+from oet_gym.actions import ACTION_DELTAS
+from oet_gym.safe_distance import conflict_pairs
+from oet_gym.task.grid import cell_centres
+from oet_gym.task.snapshot import ACTIVE, ARRIVED, TaskSnapshot
+from oet_gym.types import AgentID
+
+__all__ = ["ShieldedPolicy", "violations"]
+
+
+def violations(
+    snapshot: TaskSnapshot, actions: Mapping[AgentID, int], free: np.ndarray | None = None
+) -> set[AgentID]:
+    """The agents whose action, in this joint move, breaks a constraint (see module doc).
+
+    Args:
+        snapshot: The state before the move.
+        actions: An action (0–8) for every active agent (missing agents stop).
+        free: Optional ``(T, H, W)`` cells each bead type may occupy (computed if None).
+    """
+    if free is None:
+        from oet_agents.mapf import MAPFProblem
+
+        free = _free_by_type(snapshot, MAPFProblem)
+    n = snapshot.n_agents
+    h, w = snapshot.grid_shape
+    act = np.zeros(n, dtype=np.int64)
+    for agent, a in actions.items():
+        act[snapshot.index(agent)] = int(a)
+    active = snapshot.status == ACTIVE
+    act[~active] = 0
+    end = snapshot.cells + ACTION_DELTAS[act]
+    bad: set[int] = set()
+    for i in np.flatnonzero(active & (act != 0)).tolist():
+        r, c = int(end[i, 0]), int(end[i, 1])
+        if not (0 <= r < h and 0 <= c < w) or not free[snapshot.agent_types[i], r, c]:
+            bad.add(i)
+    present = active | (snapshot.status == ARRIVED)
+    cell = snapshot.cell_um
+    pairs = conflict_pairs(
+        cell_centres(snapshot.cells, cell),
+        snapshot.agent_types,
+        snapshot.safe_distances,
+        mask=active,
+        end=cell_centres(np.clip(end, 0, [h - 1, w - 1]), cell),
+        present=present,
+    )
+    for i, j in pairs:
+        bad.update(k for k in (i, j) if active[k])
+    return {snapshot.agent_ids[i] for i in bad}
+
+
+def _free_by_type(snapshot: TaskSnapshot, problem_cls: Any) -> np.ndarray:
+    """Cells each bead type may occupy (wall, obstacles, debris; arrived beads by pairs)."""
+    return problem_cls.from_snapshot(snapshot, agents=[]).free
+
+
+class ShieldedPolicy:
+    """A policy whose unsafe actions are repaired by an expert before execution.
+
+    Attributes:
+        steps: Steps acted on.
+        steps_shielded: Steps where at least one action was replaced.
+        actions_total: Actions proposed.
+        actions_replaced: Actions replaced by the repair.
+    """
+
+    def __init__(
+        self,
+        policy: Policy | str,
+        expert: Policy | str = "cbs",
+        **expert_kwargs: Any,
+    ) -> None:
+        """Wrap ``policy`` (an object or a registered name) with ``expert`` as the repair."""
+        self.policy = make_policy(policy) if isinstance(policy, str) else policy
+        self.expert = make_policy(expert, **expert_kwargs) if isinstance(expert, str) else expert
+        self.steps = self.steps_shielded = self.actions_total = self.actions_replaced = 0
+
+    def reset(self, seed: int | None = None) -> None:
+        """Reset both policies and the counters."""
+        self.policy.reset(seed)
+        self.expert.reset(seed)
+        self.steps = self.steps_shielded = self.actions_total = self.actions_replaced = 0
+
+    @property
+    def shield_rate(self) -> float:
+        """Share of the proposed actions the shield replaced."""
+        return self.actions_replaced / self.actions_total if self.actions_total else 0.0
+
+    def stats(self) -> dict[str, float]:
+        """The counters as a dict (for reports)."""
+        return {
+            "steps": self.steps,
+            "steps_shielded": self.steps_shielded,
+            "actions_total": self.actions_total,
+            "actions_replaced": self.actions_replaced,
+            "shield_rate": self.shield_rate,
+        }
+
+    def act(
+        self, observations: Mapping[AgentID, Any], infos: Mapping[AgentID, Mapping[str, Any]]
+    ) -> dict[AgentID, int]:
+        """The wrapped policy's actions, repaired where they break a constraint."""
+        proposed = {a: int(v) for a, v in self.policy.act(observations, infos).items()}
+        if not proposed:
+            return proposed
+        snapshot: TaskSnapshot = infos[next(iter(proposed))]["snapshot"]
+        from oet_agents.mapf import MAPFProblem
+
+        free = _free_by_type(snapshot, MAPFProblem)
+        self.steps += 1
+        self.actions_total += len(proposed)
+        bad = violations(snapshot, proposed, free)
+        if not bad:
+            return proposed
+        self.steps_shielded += 1
+        expert = {a: int(v) for a, v in self.expert.act(observations, infos).items()}
+        mixed = {a: (expert.get(a, 0) if a in bad else v) for a, v in proposed.items()}
+        out = mixed
+        if violations(snapshot, mixed, free):
+            out = {a: expert.get(a, 0) for a in proposed}
+            if violations(snapshot, out, free):
+                out = {a: (0 if a in bad else v) for a, v in proposed.items()}
+        self.actions_replaced += sum(out[a] != proposed[a] for a in proposed)
+        return out
+
+
+register_policy("shielded", ShieldedPolicy)

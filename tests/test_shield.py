@@ -1,0 +1,59 @@
+"""The Algorithm 1 shield: unsafe actions are repaired by the expert before execution."""
+
+import numpy as np
+import pytest
+
+import oet_gym
+from oet_agents import make_policy, run_episode
+from oet_agents.shield import ShieldedPolicy, violations
+from tests.conftest import SMALL
+
+
+def _snapshot(env, seed):
+    _, infos = env.reset(seed=seed)
+    return next(iter(infos.values()))["snapshot"]
+
+
+def test_violations_between_a_ps10_and_a_ps20_and_at_the_wall():
+    # two traps 40 µm apart on one row; r_s(ps10, ps20) = 26.1 µm
+    cfg = dict(SMALL, bead_counts=(1, 0, 1), starts_um=((55.0, 55.0), (95.0, 55.0)))
+    snap = _snapshot(oet_gym.parallel_env(**cfg), 0)
+    a, b = snap.agent_ids
+    assert np.hypot(*(snap.cells[0] - snap.cells[1])) * snap.cell_um == pytest.approx(40.0)
+    assert violations(snap, {a: 0, b: 0}) == set()
+    assert violations(snap, {a: 4, b: 0}) == set()  # 30 µm after the move
+    assert violations(snap, {a: 4, b: 3}) == {a, b}  # 20 µm after the move
+    # the wall: a bead in the first column moving left leaves the grid
+    cfg = dict(SMALL, bead_counts=(1, 0, 0), starts_um=((5.0, 85.0),))  # column 0
+    snap = _snapshot(oet_gym.parallel_env(**cfg), 0)
+    (a,) = snap.agent_ids
+    assert violations(snap, {a: 3}) == {a}
+    assert violations(snap, {a: 4}) == set()
+
+
+def test_conflicting_joint_move_is_flagged_for_both():
+    cfg = dict(SMALL, bead_counts=(2, 0, 0), starts_um=((55.0, 55.0), (85.0, 55.0)))
+    snap = _snapshot(oet_gym.parallel_env(**cfg), 0)
+    a, b = snap.agent_ids
+    # 30 µm apart; both step towards each other: 10 µm < r_s(ps10, ps10) = 20.2 µm
+    assert violations(snap, {a: 4, b: 3}) == {a, b}
+    assert violations(snap, {a: 3, b: 4}) == set()
+
+
+@pytest.mark.parametrize("inner", ["random", "greedy"])
+def test_shield_prevents_every_failure(inner):
+    for seed in range(3):
+        env = oet_gym.parallel_env(**dict(SMALL, max_steps=30))
+        policy = ShieldedPolicy(inner, expert="ecbs")
+        m = run_episode(env, policy, seed=seed)
+        assert m.escapes == 0 and m.collisions == 0, (inner, seed, m.summary())
+        if inner == "random":
+            assert policy.actions_replaced > 0 and 0 < policy.shield_rate < 1
+
+
+def test_shield_leaves_safe_actions_alone():
+    env = oet_gym.parallel_env(**SMALL)
+    policy = make_policy("shielded", policy="cbs", expert="ecbs")
+    m = run_episode(env, policy, seed=1)
+    assert m.success
+    assert policy.actions_replaced == 0 and policy.stats()["steps"] == m.steps
