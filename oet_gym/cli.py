@@ -438,6 +438,88 @@ def _add_dataset(sub: argparse._SubParsersAction) -> None:
     ds.set_defaults(func=_dataset, parser=ds)
 
 
+def _train(args: argparse.Namespace) -> int:
+    import json
+
+    from oet_agents.ihvin.train import TrainConfig, TrainError, train
+
+    parser: argparse.ArgumentParser = args.parser
+    try:
+        model = json.loads(args.model) if args.model else {}
+    except json.JSONDecodeError as exc:
+        parser.error(f"argument --model: not a JSON object ({exc})")
+    if not isinstance(model, dict):
+        parser.error("argument --model: not a JSON object")
+    config = TrainConfig(
+        data=args.data,
+        out=args.out,
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        seed=args.seed,
+        augment=not args.no_augment,
+        val_cases=args.val_cases,
+        dagger_rounds=args.dagger_rounds,
+        dagger_cases=args.dagger_cases,
+        max_scenes=args.max_scenes,
+        model=model,
+        progress=not args.quiet,
+    )
+    try:
+        result = train(config, resume=args.resume)
+    except (TrainError, ValueError) as exc:
+        print(f"oet train: error: {exc}", file=sys.stderr)
+        return 2
+    best = result.best
+    if best is not None:
+        print(
+            f"best epoch {best['epoch']}: val success {best['val_success']:.2f}, "
+            f"val loss {best['val_loss']:.4f}; model in {args.out}/best.pt"
+        )
+    return 0
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    tr = sub.add_parser(
+        "train",
+        help="train IHVIN-GAT by imitation of an expert data set (oet dataset)",
+        description="Train IHVIN-GAT on an expert data set: cross-entropy on the expert "
+        "actions, Adam, the 8 dihedral symmetries as augmentation, optional DAgger rounds; "
+        "validation by rollout success. Writes last.pt (resumable training state) and "
+        "best.pt (best model) to --out. See docs/ihvin_gat.md.",
+    )
+    tr.add_argument("--data", required=True, metavar="DIR", help="data set folder")
+    tr.add_argument("--out", required=True, metavar="DIR", help="checkpoint folder")
+    tr.add_argument("--epochs", type=_positive_int, default=10, help="epochs (default: 10)")
+    tr.add_argument(
+        "--batch-size", type=_positive_int, default=64, help="scenes (env steps) per batch"
+    )
+    tr.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default: 1e-3)")
+    tr.add_argument("--seed", type=_non_negative_int, default=0, help="seed (default: 0)")
+    tr.add_argument("--no-augment", action="store_true", help="no dihedral augmentation")
+    tr.add_argument(
+        "--val-cases", type=_non_negative_int, default=5, help="validation rollouts per epoch"
+    )
+    tr.add_argument(
+        "--dagger-rounds", type=_non_negative_int, default=0, help="DAgger rounds (default: 0)"
+    )
+    tr.add_argument(
+        "--dagger-cases", type=_positive_int, default=4, help="rollouts per DAgger round"
+    )
+    tr.add_argument(
+        "--max-scenes", type=_positive_int, default=None, help="use at most N training scenes"
+    )
+    tr.add_argument(
+        "--model",
+        default=None,
+        metavar="JSON",
+        help="IHVINGATConfig fields as a JSON object, e.g. '{\"node_dim\": 64}'",
+    )
+    tr.add_argument("--resume", action="store_true", help="continue from --out/last.pt")
+    tr.add_argument("--quiet", action="store_true", help="no progress bars")
+    tr.set_defaults(func=_train, parser=tr)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``oet``."""
     parser = argparse.ArgumentParser(
@@ -520,6 +602,7 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("rest", nargs=argparse.REMAINDER)
     _add_eval(sub)
     _add_dataset(sub)
+    _add_train(sub)
     return parser
 
 

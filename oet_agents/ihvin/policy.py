@@ -1,0 +1,76 @@
+"""A minimal greedy policy around an :class:`~oet_agents.ihvin.model.IHVINGAT` model.
+
+``IHVINGATPolicy(model).act(observations, infos)`` runs one forward pass over the active
+beads of the step (the same nodes as a training sample: beads the snapshot marks active)
+and picks, per bead, the most likely action among those its action mask allows. Beads that
+are no longer active (the parallel env hands over their final observation) get STOP.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch
+
+from oet_agents.ihvin.inputs import inputs_from_env
+from oet_agents.ihvin.model import IHVINGAT
+from oet_gym.types import AgentID
+
+__all__ = ["IHVINGATPolicy"]
+
+_ACTIVE = 0
+
+
+class IHVINGATPolicy:
+    """Greedy (argmax over the masked logits) decentralised policy of a trained model."""
+
+    def __init__(self, model: IHVINGAT) -> None:
+        """Wrap ``model`` (put in eval mode; it is not copied)."""
+        self.model = model.eval()
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> IHVINGATPolicy:
+        """The policy of a checkpoint written by :meth:`IHVINGAT.save`."""
+        return cls(IHVINGAT.load(path))
+
+    def reset(self, seed: int | None = None) -> None:
+        """No episode state; the policy is deterministic."""
+
+    @torch.no_grad()
+    def act(
+        self, observations: Mapping[AgentID, Any], infos: Mapping[AgentID, Mapping[str, Any]]
+    ) -> dict[AgentID, int]:
+        """An action (0-8) for every agent in ``observations``.
+
+        Raises:
+            ValueError: if the infos carry no snapshot.
+        """
+        agents = list(observations)
+        if not agents:
+            return {}
+        snapshot = infos.get(agents[0], {}).get("snapshot")
+        if snapshot is None:
+            raise ValueError(
+                "infos[agent]['snapshot'] is missing: pass the infos returned by the env"
+            )
+        active = [a for a in agents if int(snapshot.status[snapshot.index(a)]) == _ACTIVE]
+        actions: dict[AgentID, int] = {a: 0 for a in agents}
+        if not active:
+            return actions
+        inputs = inputs_from_env({a: observations[a] for a in active}, infos)
+        logits = self.model(**inputs)[0]
+        masks = np.stack(
+            [
+                np.asarray(infos[a].get("action_mask", observations[a]["action_mask"]))
+                for a in active
+            ]
+        )
+        allowed = torch.from_numpy(masks.astype(bool))
+        allowed[:, 0] = True  # STOP is always allowed
+        logits = logits.masked_fill(~allowed, float("-inf"))
+        for a, action in zip(active, logits.argmax(dim=-1).tolist(), strict=True):
+            actions[a] = int(action)
+        return actions

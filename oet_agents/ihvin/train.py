@@ -1,0 +1,439 @@
+"""Imitation training of IHVIN-GAT on an expert data set (``oet train``).
+
+Read top to bottom: configuration, data (scenes), augmentation, loss, validation, DAgger,
+checkpoints, and :func:`train`, the loop that ties them together.
+
+* A *scene* is one env step of one case: every active bead's observation maps, its cell,
+  type and expert action, and the r_s table of the case. A *batch* is ``batch_size``
+  scenes (default 64, the paper's batch), padded to the largest bead count of the batch;
+  the loss is the cross-entropy of the expert actions averaged over the real beads of the
+  batch (padding masked out).
+* Each scene of a batch is transformed by one of the 8 dihedral symmetries, drawn per
+  scene: maps by :func:`oet_gym.actions.transform_grid` (occupancy filled with 1 as outside
+  the workspace), cells rotated about the workspace centre with the same matrix, actions
+  by :func:`oet_gym.actions.dihedral_action_permutations`.
+* After every epoch: rollout success rate (greedy policy) on the first ``val_cases``
+  validation cases of the data set, the cross-entropy on the validation split, a training
+  checkpoint ``last.pt`` (model, optimizer, RNG states, DAgger buffer, history) and, if the
+  epoch is the best so far (higher success rate, then lower validation loss), the model in
+  ``best.pt`` (an :meth:`IHVINGAT.save` file, loadable by :meth:`IHVINGATPolicy.load`).
+* DAgger (``dagger_rounds``): after each of the first ``dagger_rounds`` epochs the current
+  policy runs on ``dagger_cases`` fresh cases drawn like the training ones; each visited
+  step is relabelled by the expert (``make_policy(expert)`` acting on the same observations
+  and infos) and the scenes join an in-memory buffer trained on with the data set (saved in
+  ``last.pt``, so a resumed run has it too).
+
+Everything random derives from ``seed`` (model initialisation from ``torch.manual_seed``;
+the scene order and symmetries of epoch ``e`` from ``numpy.random.default_rng([seed, e])``),
+so on CPU two runs with the same seed give identical weights, and ``resume=True`` continues
+from ``last.pt`` exactly as if it had not stopped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+from tqdm.auto import tqdm
+
+from oet_agents.dataset import DatasetError, ExpertDataset, load_manifest
+from oet_agents.ihvin.config import IHVINGATConfig
+from oet_agents.ihvin.model import IHVINGAT
+from oet_agents.ihvin.policy import IHVINGATPolicy
+from oet_gym.actions import DIHEDRAL_MATRICES, dihedral_action_permutations, transform_grid
+
+__all__ = [
+    "Scene",
+    "TrainConfig",
+    "TrainError",
+    "TrainResult",
+    "augment_scene",
+    "batch_loss",
+    "collate",
+    "load_scenes",
+    "train",
+]
+
+IGNORE = -100  # label of padding beads (ignored by the cross-entropy)
+_DAGGER_STREAM = 3  # SeedSequence([seed, 3, round, i]): never a data set split (0, 1, 2)
+
+
+class TrainError(ValueError):
+    """Training cannot start: empty data set, bad shard, mismatching checkpoint."""
+
+
+# ---------------------------------------------------------------------- configuration
+@dataclass
+class TrainConfig:
+    """Everything that fixes a training run.
+
+    Attributes:
+        data: The expert data set folder (``oet dataset --out``).
+        out: Folder of ``last.pt`` (training state), ``best.pt`` (best model) and
+            ``history.json``.
+        epochs: Passes over the training scenes (data set plus DAgger buffer).
+        batch_size: Scenes (env steps) per batch.
+        lr: Adam's learning rate.
+        seed: Seed of initialisation, order and augmentation.
+        augment: Draw one of the 8 dihedral symmetries per scene (else the identity).
+        val_cases: Validation cases rolled out per epoch (0: no rollouts).
+        dagger_rounds: DAgger rounds, one after each of the first epochs.
+        dagger_cases: Cases rolled out per DAgger round.
+        expert: Expert that relabels DAgger states (``make_policy`` name).
+        max_scenes: Use at most this many training scenes of the data set (None: all).
+        model: Fields of :class:`IHVINGATConfig` (``grid_shape`` and ``n_types`` are taken
+            from the data set when not given).
+        progress: Show tqdm progress bars.
+    """
+
+    data: str
+    out: str
+    epochs: int = 10
+    batch_size: int = 64
+    lr: float = 1e-3
+    seed: int = 0
+    augment: bool = True
+    val_cases: int = 5
+    dagger_rounds: int = 0
+    dagger_cases: int = 4
+    expert: str = "ecbs"
+    max_scenes: int | None = None
+    model: dict[str, Any] = field(default_factory=dict)
+    progress: bool = True
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly dict (stored in the checkpoint)."""
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train` returns: the trained model and the per-epoch history."""
+
+    model: IHVINGAT
+    history: list[dict[str, Any]]
+    best: dict[str, Any] | None
+
+
+# ---------------------------------------------------------------------- data
+@dataclass
+class Scene:
+    """One env step: the active beads' inputs and expert actions (numpy, unpadded)."""
+
+    maps: np.ndarray  # (A, 3, H, W) uint8
+    positions: np.ndarray  # (A, 2) float32 cells (row, col)
+    types: np.ndarray  # (A,) int64
+    actions: np.ndarray  # (A,) int64
+    rs: np.ndarray  # (T, T) float32 r_s in cells
+
+
+def load_scenes(root: str | Path, split: str, limit: int | None = None) -> list[Scene]:
+    """Every step of ``split`` as a :class:`Scene`, in data set order (maps kept as uint8).
+
+    Raises:
+        TrainError: if the folder is not a data set, a shard is bad (the message names the
+            file) or the split is empty.
+    """
+    try:
+        ds = ExpertDataset(root, split)
+        scenes = []
+        for step in ds.steps():
+            scenes.append(
+                Scene(
+                    maps=step["maps"].astype(np.uint8),
+                    positions=np.asarray(step["position"], dtype=np.float32),
+                    types=step["bead_type"],
+                    actions=step["action"],
+                    rs=np.asarray(step["rs_cells"], dtype=np.float32),
+                )
+            )
+            if limit is not None and len(scenes) >= limit:
+                break
+    except DatasetError as err:
+        raise TrainError(f"cannot read the {split!r} split of {root}: {err}") from err
+    if not scenes and split == "train":
+        raise TrainError(f"data set {root}: the {split!r} split holds no samples")
+    return scenes
+
+
+# ---------------------------------------------------------------------- augmentation
+_FILL = (0.0, 0.0, 1.0)  # per channel: own position, goal, occupancy (outside = occupied)
+
+
+def augment_scene(scene: Scene, g: int) -> Scene:
+    """Scene under dihedral symmetry ``g``: maps, cells and action labels, consistently.
+
+    Maps go through :func:`transform_grid` (about the bead at ``(H // 2, W // 2)``). Cells
+    rotate about the workspace centre ``((H - 1) / 2, (W - 1) / 2)`` with the same matrix,
+    so every offset between beads becomes ``DIHEDRAL_MATRICES[g] @ offset``; the labels
+    map through ``dihedral_action_permutations()[g]``.
+    """
+    if g == 0:
+        return scene
+    h, w = scene.maps.shape[-2:]
+    maps = np.stack(
+        [transform_grid(scene.maps[:, c], g, fill=_FILL[c]) for c in range(scene.maps.shape[1])],
+        axis=1,
+    ).astype(scene.maps.dtype)
+    centre = np.array([(h - 1) / 2, (w - 1) / 2])
+    mat = DIHEDRAL_MATRICES[g].astype(np.float64)
+    positions = ((scene.positions - centre) @ mat.T + centre).astype(np.float32)
+    actions = dihedral_action_permutations()[g][scene.actions]
+    return Scene(maps, positions, scene.types, actions, scene.rs)
+
+
+def collate(scenes: Sequence[Scene]) -> tuple[dict[str, Tensor], Tensor]:
+    """Padded model inputs ``(B, N, ...)`` and labels ``(B, N)`` (``-100`` on padding)."""
+    b, n = len(scenes), max(len(s.actions) for s in scenes)
+    h, w = scenes[0].maps.shape[-2:]
+    maps = torch.zeros(b, n, 3, h, w)
+    positions = torch.zeros(b, n, 2)
+    types = torch.zeros(b, n, dtype=torch.long)
+    mask = torch.zeros(b, n, dtype=torch.bool)
+    labels = torch.full((b, n), IGNORE, dtype=torch.long)
+    for i, s in enumerate(scenes):
+        a = len(s.actions)
+        maps[i, :a] = torch.from_numpy(s.maps.astype(np.float32))
+        positions[i, :a] = torch.from_numpy(s.positions)
+        types[i, :a] = torch.from_numpy(np.asarray(s.types, dtype=np.int64))
+        mask[i, :a] = True
+        labels[i, :a] = torch.from_numpy(np.asarray(s.actions, dtype=np.int64))
+    rs = torch.stack([torch.from_numpy(s.rs) for s in scenes])
+    inputs = {
+        "maps": maps,
+        "positions": positions,
+        "types": types,
+        "mask": mask,
+        "safe_distances": rs,
+    }
+    return inputs, labels
+
+
+# ---------------------------------------------------------------------- loss
+def batch_loss(model: IHVINGAT, scenes: Sequence[Scene]) -> tuple[Tensor, int]:
+    """Mean cross-entropy over the real beads of ``scenes``, and their number."""
+    inputs, labels = collate(scenes)
+    logits = model(**inputs)
+    loss = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), labels.reshape(-1),
+                           ignore_index=IGNORE)  # fmt: skip
+    return loss, int((labels != IGNORE).sum())
+
+
+@torch.no_grad()
+def mean_loss(model: IHVINGAT, scenes: Sequence[Scene], batch_size: int) -> float:
+    """Bead-weighted mean cross-entropy over ``scenes`` (no augmentation), NaN if none."""
+    model.eval()
+    total, count = 0.0, 0
+    for lo in range(0, len(scenes), batch_size):
+        loss, n = batch_loss(model, scenes[lo : lo + batch_size])
+        total += float(loss.detach()) * n
+        count += n
+    return total / count if count else math.nan
+
+
+# ---------------------------------------------------------------------- rollouts
+def _case(spec: Any, seq: np.random.SeedSequence) -> tuple[dict[str, Any], int]:
+    from oet_agents.dataset_generate import _reset_seed
+
+    config = spec.sampler.sample(np.random.default_rng(seq))
+    return config, _reset_seed(seq)
+
+
+def validation_success(model: IHVINGAT, spec: Any, n_cases: int) -> float:
+    """Fraction of the first ``n_cases`` validation cases the greedy policy solves."""
+    import oet_gym
+    from oet_agents import run_episode
+    from oet_agents.dataset_generate import case_seed
+
+    if n_cases <= 0:
+        return math.nan
+    policy = IHVINGATPolicy(model)
+    wins = 0
+    for i in range(n_cases):
+        config, reset_seed = _case(spec, case_seed(spec.seed, "val", i))
+        env = oet_gym.parallel_env(config)
+        wins += run_episode(env, policy, seed=reset_seed).success
+        env.close()
+    model.train()
+    return wins / n_cases
+
+
+def dagger_scenes(model: IHVINGAT, spec: Any, seed: int, rnd: int, n_cases: int,
+                  expert_name: str) -> list[Scene]:  # fmt: skip
+    """Roll the greedy policy out and relabel every visited step with the expert."""
+    import oet_gym
+    from oet_agents import make_policy, run_episode
+
+    policy = IHVINGATPolicy(model)
+    expert = make_policy(expert_name)
+    scenes: list[Scene] = []
+
+    def relabel(observations: Mapping[str, Any], infos: Mapping[str, Any], _: Any) -> None:
+        snap = next(iter(infos.values()))["snapshot"]
+        active = [a for a in observations if int(snap.status[snap.index(a)]) == 0]
+        if not active:
+            return
+        labels = expert.act(observations, infos)
+        scenes.append(
+            Scene(
+                maps=np.stack([observations[a]["maps"] for a in active]).astype(np.uint8),
+                positions=np.stack([observations[a]["position"] for a in active]).astype(
+                    np.float32
+                ),
+                types=np.array([int(observations[a]["bead_type"]) for a in active]),
+                actions=np.array([int(labels[a]) for a in active]),
+                rs=np.asarray(snap.safe_distances / snap.cell_um, dtype=np.float32),
+            )
+        )
+
+    for i in range(n_cases):
+        config, reset_seed = _case(spec, np.random.SeedSequence([seed, _DAGGER_STREAM, rnd, i]))
+        env = oet_gym.parallel_env(config)
+        expert.reset(seed=reset_seed)
+        run_episode(env, policy, seed=reset_seed, on_decision=relabel)
+        env.close()
+    model.train()
+    return scenes
+
+
+# ---------------------------------------------------------------------- checkpoints
+def _save_atomic(obj: Any, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def _scene_arrays(scenes: Sequence[Scene]) -> list[dict[str, np.ndarray]]:
+    return [dataclasses.asdict(s) for s in scenes]
+
+
+def _batches(n: int, batch_size: int, rng: np.random.Generator) -> Iterator[np.ndarray]:
+    order = rng.permutation(n)
+    for lo in range(0, n, batch_size):
+        yield order[lo : lo + batch_size]
+
+
+# ---------------------------------------------------------------------- the loop
+def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
+    """Train (or, with ``resume``, continue from ``out/last.pt``) and return the model.
+
+    Raises:
+        TrainError: for an empty or bad data set (naming the shard) or a checkpoint of
+            another configuration.
+    """
+    from oet_agents.dataset_generate import GenerationSpec
+
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        manifest = load_manifest(config.data)
+    except DatasetError as err:
+        raise TrainError(f"cannot read the data set {config.data}: {err}") from err
+    spec = GenerationSpec.from_dict(manifest["generator"])
+
+    # Data: the training scenes and the validation split (for the validation loss).
+    train_scenes = load_scenes(config.data, "train", config.max_scenes)
+    val_scenes = load_scenes(config.data, "val", config.max_scenes)
+    h, w = train_scenes[0].maps.shape[-2:]
+    model_kwargs: dict[str, Any] = {
+        "grid_shape": (h, w),
+        "n_types": int(train_scenes[0].rs.shape[0]),
+    }
+    model_kwargs.update(config.model)
+
+    # Model and optimiser, initialised from the seed.
+    torch.manual_seed(config.seed)
+    model = IHVINGAT(IHVINGATConfig(**model_kwargs))
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+    history: list[dict[str, Any]] = []
+    best: dict[str, Any] | None = None
+    buffer: list[Scene] = []
+    start = 0
+    last = out / "last.pt"
+    if resume and last.exists():
+        state = torch.load(last, map_location="cpu", weights_only=False)
+        if state["config"] != {**config.to_dict(), "epochs": state["config"]["epochs"]}:
+            raise TrainError(f"{last}: checkpoint of another training configuration")
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        torch.set_rng_state(state["torch_rng"])
+        history, best, start = state["history"], state["best"], state["epoch"]
+        buffer = [Scene(**d) for d in state["buffer"]]
+
+    perms = 8 if config.augment else 1
+    for epoch in range(start, config.epochs):
+        # One epoch: shuffled batches of scenes, one random symmetry per scene.
+        rng = np.random.default_rng([config.seed, epoch])
+        scenes = train_scenes + buffer
+        model.train()
+        total, count = 0.0, 0
+        bar = tqdm(
+            list(_batches(len(scenes), config.batch_size, rng)),
+            desc=f"epoch {epoch + 1}/{config.epochs}",
+            disable=not config.progress,
+            leave=False,
+        )
+        for idx in bar:
+            gs = rng.integers(perms, size=len(idx))
+            batch = [augment_scene(scenes[i], int(g)) for i, g in zip(idx, gs, strict=True)]
+            loss, n = batch_loss(model, batch)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            total += float(loss.detach()) * n
+            count += n
+            bar.set_postfix(loss=f"{total / count:.4f}")
+
+        # Validation: rollout success, then the loss on the validation split.
+        sr = validation_success(model, spec, config.val_cases)
+        val_loss = mean_loss(model, val_scenes, config.batch_size)
+        record = {
+            "epoch": epoch + 1,
+            "train_loss": total / count,
+            "val_loss": val_loss,
+            "val_success": sr,
+            "scenes": len(scenes),
+        }
+
+        # DAgger: roll the policy out, let the expert relabel, keep the scenes.
+        if epoch < config.dagger_rounds:
+            new = dagger_scenes(model, spec, config.seed, epoch, config.dagger_cases,
+                                config.expert)  # fmt: skip
+            buffer.extend(new)
+            record["dagger_scenes"] = len(new)
+        history.append(record)
+
+        key = (-1.0 if math.isnan(sr) else sr, -val_loss if not math.isnan(val_loss) else 0.0)
+        if best is None or key > (best["key_sr"], best["key_loss"]):
+            best = {"epoch": epoch + 1, "key_sr": key[0], "key_loss": key[1], **record}
+            model.save(out / "best.pt")
+        _save_atomic(
+            {
+                "config": config.to_dict(),
+                "epoch": epoch + 1,
+                "model": model.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "torch_rng": torch.get_rng_state(),
+                "history": history,
+                "best": best,
+                "buffer": _scene_arrays(buffer),
+            },
+            last,
+        )
+        if config.progress:
+            tqdm.write(
+                f"epoch {epoch + 1}: train loss {record['train_loss']:.4f}, "
+                f"val loss {val_loss:.4f}, val success {sr:.2f}"
+            )
+    model.eval()
+    return TrainResult(model=model, history=history, best=best)

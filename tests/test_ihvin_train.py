@@ -1,0 +1,200 @@
+"""Training of IHVIN-GAT: augmentation, loss, determinism, resume, DAgger, CLI, policy."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+import oet_gym  # noqa: E402
+from oet_agents import make_policy, run_episode  # noqa: E402
+from oet_agents.dataset_generate import GenerationSpec, TaskSampler, generate  # noqa: E402
+from oet_agents.ihvin import IHVINGAT, IHVINGATConfig  # noqa: E402
+from oet_agents.ihvin.policy import IHVINGATPolicy  # noqa: E402
+from oet_agents.ihvin.train import (  # noqa: E402
+    Scene,
+    TrainConfig,
+    TrainError,
+    augment_scene,
+    load_scenes,
+    mean_loss,
+    train,
+)
+from oet_gym.actions import DIHEDRAL_MATRICES, Action  # noqa: E402
+from oet_gym.cli import main  # noqa: E402
+from oet_gym.task.grid import cell_centres  # noqa: E402
+
+#: A small model, so that a few epochs take a second.
+SMALL = {
+    "reward_hidden": 8,
+    "vi_iterations": (2, 2, 2),
+    "resnet_stem": 4,
+    "resnet_bottleneck": 4,
+    "resnet_out": 8,
+    "resnet_blocks": 1,
+    "node_dim": 16,
+    "graph_layers": 1,
+    "graph_hops": 2,
+    "graph_dim": 16,
+    "attention_dim": 8,
+}
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("ihvin-train") / "data"
+    spec = GenerationSpec(
+        sampler=TaskSampler(
+            bead_counts=((2, 1, 1), (1, 1, 0)),
+            backend="kinematic",
+            grid_shape=(16, 16),
+            max_steps=40,
+        ),
+        policy="ecbs",
+        cases={"train": 16, "val": 2, "test": 0},
+        shard_size=8,
+    )
+    generate(root, spec, progress=False)
+    return root
+
+
+def _config(data: Path, out: Path, **kwargs: object) -> TrainConfig:
+    base: dict[str, object] = {
+        "epochs": 2,
+        "batch_size": 16,
+        "val_cases": 1,
+        "model": dict(SMALL),
+        "progress": False,
+    }
+    base.update(kwargs)
+    return TrainConfig(data=str(data), out=str(out), **base)  # type: ignore[arg-type]
+
+
+def _same_weights(a: IHVINGAT, b: IHVINGAT) -> bool:
+    sa, sb = a.state_dict(), b.state_dict()
+    return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+# ---------------------------------------------------------------------- augmentation
+def _expert_scene(start: np.ndarray, goal: np.ndarray) -> Scene:
+    """One bead on an empty 16 x 16 grid and the ECBS expert's first action."""
+    config = {
+        "bead_counts": (1, 0, 0),
+        "backend": "kinematic",
+        "grid_shape": (16, 16),
+        "max_steps": 40,
+        "starts_um": tuple(map(tuple, cell_centres(start[None], 10.0))),
+        "goals_um": tuple(map(tuple, cell_centres(goal[None], 10.0))),
+    }
+    env = oet_gym.parallel_env(config)
+    observations, infos = env.reset(seed=0)
+    expert = make_policy("ecbs")
+    expert.reset(seed=0)
+    actions = expert.act(observations, infos)
+    agents = list(observations)
+    snap = infos[agents[0]]["snapshot"]
+    env.close()
+    return Scene(
+        maps=np.stack([observations[a]["maps"] for a in agents]).astype(np.uint8),
+        positions=np.stack([observations[a]["position"] for a in agents]).astype(np.float32),
+        types=np.array([int(observations[a]["bead_type"]) for a in agents]),
+        actions=np.array([actions[a] for a in agents]),
+        rs=np.asarray(snap.safe_distances / snap.cell_um, dtype=np.float32),
+    )
+
+
+def test_augmentation_commutes_with_the_expert_on_a_straight_path() -> None:
+    centre = np.array([7.5, 7.5])
+    start, goal = np.array([8, 4]), np.array([8, 11])  # goal inside the view
+    scene = _expert_scene(start, goal)
+    assert scene.actions.tolist() == [Action.RIGHT]
+    for g, mat in enumerate(DIHEDRAL_MATRICES):
+        rotated = _expert_scene(
+            (centre + mat @ (start - centre)).astype(int),
+            (centre + mat @ (goal - centre)).astype(int),
+        )
+        augmented = augment_scene(scene, g)
+        assert augmented.actions.tolist() == rotated.actions.tolist(), g
+        np.testing.assert_array_equal(augmented.positions, rotated.positions)
+        # An even grid loses the first row / column under transform_grid (see its docs).
+        np.testing.assert_array_equal(augmented.maps[..., 1:, 1:], rotated.maps[..., 1:, 1:])
+
+
+# ---------------------------------------------------------------------- training
+def test_a_tiny_training_run_lowers_the_loss(data: Path, tmp_path: Path) -> None:
+    scenes = load_scenes(data, "train")
+    assert sum(len(s.actions) for s in scenes) >= 200  # a few hundred samples
+    torch.manual_seed(0)
+    before = mean_loss(IHVINGAT(IHVINGATConfig(grid_shape=(16, 16), **SMALL)), scenes, 64)
+    result = train(_config(data, tmp_path, epochs=8, val_cases=0, lr=1e-2))
+    after = mean_loss(result.model, scenes, 64)
+    assert after < before - 0.1, (before, after)
+    assert result.history[-1]["train_loss"] < result.history[0]["train_loss"]
+    assert (tmp_path / "best.pt").exists() and (tmp_path / "last.pt").exists()
+
+
+def test_same_seed_same_weights_and_resume_equals_uninterrupted(data: Path, tmp_path: Path) -> None:
+    kwargs = {"dagger_rounds": 1, "dagger_cases": 1}
+    a = train(_config(data, tmp_path / "a", **kwargs))
+    b = train(_config(data, tmp_path / "b", **kwargs))
+    assert _same_weights(a.model, b.model)
+    assert a.history == b.history
+    assert a.history[0]["dagger_scenes"] > 0
+    c = train(_config(data, tmp_path / "c", seed=1, **kwargs))
+    assert not _same_weights(a.model, c.model)
+    # Stop after one epoch (DAgger round included), then resume to two.
+    train(_config(data, tmp_path / "r", **{**kwargs, "epochs": 1}))
+    resumed = train(_config(data, tmp_path / "r", **kwargs), resume=True)
+    assert _same_weights(a.model, resumed.model)
+    assert resumed.history == a.history
+
+
+def test_bad_data_sets_name_the_problem(data: Path, tmp_path: Path) -> None:
+    with pytest.raises(TrainError, match="manifest"):
+        train(_config(tmp_path / "empty", tmp_path / "out"))
+    broken = tmp_path / "broken"
+    shutil.copytree(data, broken)
+    shard = sorted(broken.glob("train-*.npz"))[0]
+    shard.write_bytes(shard.read_bytes()[:100])
+    with pytest.raises(TrainError, match=shard.name):
+        train(_config(broken, tmp_path / "out"))
+
+
+def test_cli_train(data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    out = tmp_path / "cli"
+    args = ["train", "--data", str(data), "--out", str(out), "--epochs", "1"]
+    args += ["--batch-size", "16", "--val-cases", "1", "--quiet", "--model", json.dumps(SMALL)]
+    assert main(args) == 0
+    assert "best epoch 1" in capsys.readouterr().out
+    assert main([*args[:6], "2", *args[7:], "--resume"]) == 0
+    assert IHVINGATPolicy.load(out / "best.pt").model.config.grid_shape == (16, 16)
+    assert main(["train", "--data", str(tmp_path / "none"), "--out", str(out), "--quiet"]) == 2
+    assert "no manifest" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------- policy
+def test_policy_save_load_gives_identical_actions(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    model = IHVINGAT(IHVINGATConfig(grid_shape=(16, 16), **SMALL))
+    model.save(tmp_path / "m.pt")
+    first, second = IHVINGATPolicy(model), IHVINGATPolicy.load(tmp_path / "m.pt")
+    env = oet_gym.parallel_env(
+        {"bead_counts": (2, 1, 1), "backend": "kinematic", "grid_shape": (16, 16), "max_steps": 15}
+    )
+    seen: list[dict[str, int]] = []
+
+    def check(observations: dict, infos: dict, actions: dict[str, int]) -> None:
+        assert second.act(observations, infos) == actions
+        for agent, action in actions.items():
+            assert infos[agent]["action_mask"][action] == 1
+        seen.append(actions)
+
+    run_episode(env, first, seed=3, on_decision=check)
+    env.close()
+    assert seen
