@@ -151,6 +151,8 @@ def test_same_seed_same_weights_and_resume_equals_uninterrupted(data: Path, tmp_
     resumed = train(_config(data, tmp_path / "r", **kwargs), resume=True)
     assert _same_weights(a.model, resumed.model)
     assert resumed.history == a.history
+    with pytest.raises(TrainError, match="another training configuration"):
+        train(_config(data, tmp_path / "r", lr=0.5, **kwargs), resume=True)
 
 
 def test_bad_data_sets_name_the_problem(data: Path, tmp_path: Path) -> None:

@@ -274,7 +274,8 @@ def dagger_scenes(model: IHVINGAT, spec: Any, seed: int, rnd: int, n_cases: int,
     from oet_agents import make_policy, run_episode
 
     policy = IHVINGATPolicy(model)
-    expert = make_policy(expert_name)
+    # The expert as in data generation: its (generous) time limit, node-limited choices.
+    expert = make_policy(expert_name, time_limit_s=spec.time_limit_s)
     scenes: list[Scene] = []
 
     def relabel(observations: Mapping[str, Any], infos: Mapping[str, Any], _: Any) -> None:
@@ -362,8 +363,13 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
     last = out / "last.pt"
     if resume and last.exists():
         state = torch.load(last, map_location="cpu", weights_only=False)
-        if state["config"] != {**config.to_dict(), "epochs": state["config"]["epochs"]}:
-            raise TrainError(f"{last}: checkpoint of another training configuration")
+        free = ("epochs", "progress")  # may change between a run and its resumption
+        saved = {k: v for k, v in state["config"].items() if k not in free}
+        if saved != {k: v for k, v in config.to_dict().items() if k not in free}:
+            raise TrainError(
+                f"{last}: checkpoint of another training configuration ({saved}); "
+                "give the same options or a new output folder"
+            )
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         torch.set_rng_state(state["torch_rng"])
