@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -91,15 +92,31 @@ def register_policy(name: str, factory: Callable[..., Policy]) -> None:
 def make_policy(name_or_path: str, **kwargs: Any) -> Policy:
     """Build a policy by registered name (``"cbs"``, ``"ecbs"``, ``"pa"``, ``"greedy"``, …).
 
+    A path to a ``.pt`` checkpoint (``oet train``'s ``best.pt``) builds the IHVIN-GAT policy
+    of that checkpoint (``make_policy("ihvin-gat", path=...)``).
+
     Raises:
-        ValueError: for an unknown name (the message lists the known ones).
+        ValueError: for an unknown name (the message lists the known ones), or a checkpoint
+            that cannot be loaded.
     """
     from oet_agents import baselines, expert, shield  # noqa: F401 - registers the built-ins
 
+    if str(name_or_path).endswith(".pt"):
+        from oet_agents.ihvin.policy import make_ihvin_gat
+
+        if not Path(name_or_path).is_file():
+            raise ValueError(f"checkpoint {name_or_path!r} does not exist")
+        return make_ihvin_gat(path=name_or_path, **kwargs)  # type: ignore[no-any-return]
+    if name_or_path == "ihvin-gat":
+        from oet_agents.ihvin.policy import make_ihvin_gat
+
+        return make_ihvin_gat(**kwargs)  # type: ignore[no-any-return]
     try:
         factory = _REGISTRY[name_or_path]
     except KeyError:
+        known = sorted([*_REGISTRY, "ihvin-gat"])
         raise ValueError(
-            f"unknown policy {name_or_path!r}: known policies are {sorted(_REGISTRY)}"
+            f"unknown policy {name_or_path!r}: known policies are {known} "
+            "(or a path to a .pt checkpoint)"
         ) from None
     return factory(**kwargs)

@@ -57,3 +57,21 @@ def test_shield_leaves_safe_actions_alone():
     m = run_episode(env, policy, seed=1)
     assert m.success
     assert policy.actions_replaced == 0 and policy.stats()["steps"] == m.steps
+
+
+def test_ihvin_gat_by_name_or_checkpoint_path(tmp_path):
+    from oet_agents.ihvin import IHVINGAT, IHVINGATConfig
+    from oet_agents.ihvin.policy import IHVINGATPolicy
+
+    with pytest.raises(ValueError, match="needs path=CHECKPOINT"):
+        make_policy("ihvin-gat")
+    with pytest.raises(ValueError, match="does not exist"):
+        make_policy(str(tmp_path / "missing.pt"))
+    path = tmp_path / "tiny.pt"
+    IHVINGAT(IHVINGATConfig(grid_shape=(16, 16))).save(path)  # untrained, for the plumbing
+    assert isinstance(make_policy(str(path)), IHVINGATPolicy)
+    shielded = make_policy("ihvin-gat", path=str(path), shield=True, expert="ecbs")
+    assert isinstance(shielded, ShieldedPolicy)
+    # an untrained model behind the shield still loses no bead
+    m = run_episode(oet_gym.parallel_env(**dict(SMALL, max_steps=15)), shielded, seed=0)
+    assert m.escapes == 0 and m.collisions == 0

@@ -74,3 +74,34 @@ class IHVINGATPolicy:
         for a, action in zip(active, logits.argmax(dim=-1).tolist(), strict=True):
             actions[a] = int(action)
         return actions
+
+
+def make_ihvin_gat(
+    path: str | os.PathLike[str] | None = None,
+    shield: bool = False,
+    expert: str = "cbs",
+    **expert_kwargs: Any,
+) -> Any:
+    """``make_policy("ihvin-gat", path=..., shield=...)``: a trained checkpoint's policy.
+
+    Args:
+        path: A checkpoint written by ``oet train`` (``best.pt``) or :meth:`IHVINGAT.save`.
+        shield: Wrap the policy in the Algorithm 1 shield
+            (:class:`oet_agents.shield.ShieldedPolicy`) with ``expert`` as the repair.
+        expert: The shield's expert.
+        **expert_kwargs: Passed to the expert.
+
+    Raises:
+        ValueError: without ``path``: no trained checkpoint ships with the package yet.
+    """
+    if path is None:
+        raise ValueError(
+            "make_policy('ihvin-gat') needs path=CHECKPOINT: no trained checkpoint ships with "
+            "the package yet; train one with `oet dataset` and `oet train` (docs/ihvin_gat.md)"
+        )
+    policy = IHVINGATPolicy.load(path)
+    if not shield:
+        return policy
+    from oet_agents.shield import ShieldedPolicy
+
+    return ShieldedPolicy(policy, expert=expert, **expert_kwargs)
