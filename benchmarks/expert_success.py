@@ -21,36 +21,21 @@ default config does not have.
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
-import os
-import platform
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from _common import machine_info, split_counts
 
 from oet_agents import evaluate
 
 
-def split_counts(n: int, types: int = 3) -> tuple[int, ...]:
-    """``n`` beads over ``types`` types as evenly as possible, the first types first."""
-    return tuple(n // types + (1 if t < n % types else 0) for t in range(types))
-
-
 def machine() -> str:
     """CPU model, CPU count, versions and date."""
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    date = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
-    return f"{model}, {os.cpu_count()} CPUs, Python {platform.python_version()}, {date}"
+    m = machine_info()
+    return f"{m['cpu']}, {m['nproc']} CPUs, Python {m['python']}, {m['date']}"
 
 
 def main() -> None:

@@ -33,16 +33,14 @@ active bead against every free goal of its type, then one Kuhn–Munkres solve) 
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
-import os
-import platform
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from _common import machine_info, split_counts
 
 sys.path.insert(0, str(Path(__file__).parent))
 
@@ -73,26 +71,10 @@ PAPER_III = {
 PAPER_IV = {8: 23, 12: 76, 16: 248, 20: 503, 24: 1673}
 
 
-def split_counts(n: int, types: int = 3) -> tuple[int, ...]:
-    """``n`` beads over ``types`` types as evenly as possible, the first types first."""
-    return tuple(n // types + (1 if t < n % types else 0) for t in range(types))
-
-
 def machine() -> str:
     """CPU model, CPU count, versions and date."""
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    date = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
-    return (
-        f"{model}, {os.cpu_count()} CPUs, Python {platform.python_version()}, numpy "
-        f"{np.__version__}, {date}"
-    )
+    m = machine_info()
+    return f"{m['cpu']}, {m['nproc']} CPUs, Python {m['python']}, numpy {m['numpy']}, {m['date']}"
 
 
 def table_iii(beads: list[int], seeds: int, expert: str, workers: int) -> list[dict[str, Any]]:

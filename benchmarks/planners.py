@@ -32,16 +32,14 @@ with the independent validator (``validate_plan``) outside the timed region.
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
-import os
-import platform
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from _common import machine_info, split_counts
 
 sys.path.insert(0, str(Path(__file__).parent))
 
@@ -62,29 +60,7 @@ METHODS = ("cbs", "ecbs", "pa")
 
 def machine() -> dict[str, Any]:
     """What the numbers were measured on."""
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import numba
-
-    return {
-        "cpu": model,
-        "nproc": os.cpu_count(),
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "numba": numba.__version__,
-        "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
-    }
-
-
-def split_counts(n: int, types: int = 3) -> tuple[int, ...]:
-    """``n`` beads over ``types`` types as evenly as possible, the first types first."""
-    return tuple(n // types + (1 if t < n % types else 0) for t in range(types))
+    return machine_info()
 
 
 def timed_solve(

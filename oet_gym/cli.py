@@ -256,10 +256,11 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
         description="Evaluate a policy over seeded episodes and print the paper's metrics "
         "(success rate, path increase, accuracy rate) with makespan, sum of costs, "
         "escapes, collisions and decision time; write every episode to JSON. PI and AR need "
-        "an expert: the intended use is `--expert cbs` once the planners are registered. "
-        "See docs/evaluation.md.",
+        "an expert, e.g. `--expert cbs`. See docs/evaluation.md.",
     )
-    ev.add_argument("--policy", required=True, help="policy to evaluate (e.g. greedy, random)")
+    ev.add_argument(
+        "--policy", required=True, help="policy to evaluate (e.g. greedy, cbs, or a .pt file)"
+    )
     ev.add_argument(
         "--expert",
         default=None,
