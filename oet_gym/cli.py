@@ -44,7 +44,6 @@ def _episode_job(
     out.mkdir(parents=True, exist_ok=True)
     env = oet_gym.parallel_env(config)
     cfg = env.config
-    draw = render_microscope if style == "microscope" else render_rgb
     frames: list[Any] = []
     trail: list[Any] = []
     recorder = TrajectoryRecorder(cfg.control_period_s)
@@ -53,7 +52,7 @@ def _episode_job(
     def record(snapshot: oet_gym.TaskSnapshot) -> None:
         recorder(snapshot)
         if style == "microscope":
-            frames.append(draw(cfg, snapshot))
+            frames.append(render_microscope(cfg, snapshot))
         else:
             frames.append(render_rgb(cfg, snapshot, trail=trail[-10:]))
             trail.append(snapshot.bead_positions_um)
