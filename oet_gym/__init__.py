@@ -39,6 +39,23 @@ def calibrate_safe_distances(
     return _calibrate(config, **kwargs)
 
 
+def rig_env(*args: Any, **kwargs: Any) -> Any:
+    """The PettingZoo env on a real or simulated rig (:func:`oet_gym.rig.env.rig_env`).
+
+    Imports :mod:`oet_gym.rig` (OpenCV) on first use.
+
+    Raises:
+        ImportError: without OpenCV, naming ``pip install 'oet-gym[rig]'``.
+    """
+    try:
+        from oet_gym.rig.env import rig_env as _rig_env
+    except ImportError as err:
+        raise ImportError(
+            f"oet_gym.rig_env needs the [rig] extra: pip install 'oet-gym[rig]' ({err})"
+        ) from err
+    return _rig_env(*args, **kwargs)
+
+
 __all__ = [
     "ENV_IDS",
     "Action",
@@ -55,4 +72,5 @@ __all__ = [
     "env",
     "make_config",
     "parallel_env",
+    "rig_env",
 ]

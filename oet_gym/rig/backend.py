@@ -375,6 +375,8 @@ class RigBackend:
             frame = self.camera.grab()
         except CameraError as err:
             self._dropped += 1
+            if self._last_stamp is not None:  # the lost frame's slot: the next is not late
+                self._last_stamp += self.frame_period_s
             self._fault("dropped_frame", None, str(err))
             if self._dropped >= self.rig.max_dropped_frames:
                 self._camera_dead = True

@@ -19,7 +19,7 @@ from oet_gym.envs.parallel import OETParallelEnv
 from oet_gym.rig.backend import RigBackend, RigConfig
 from oet_gym.rig.devices import Camera, Projector, Stage
 from oet_gym.rig.optics import RigCalibration
-from oet_gym.rig.simulated import SimulatedCamera, SimulatedRig
+from oet_gym.rig.simulated import SimulatedRig
 from oet_gym.task.core import OETTask
 
 __all__ = ["OETRigEnv", "RigParallelEnv", "make_rig_backend", "rig_env"]
@@ -44,7 +44,10 @@ def make_rig_backend(
     """
     if isinstance(rig, dict):
         rig = RigConfig(**rig)
-    scene = camera.rig if isinstance(camera, SimulatedCamera) else None
+    # a simulated rig's camera (also behind a FaultyCamera) lays out its chip at reset
+    scene = getattr(camera, "rig", None)
+    if not isinstance(scene, SimulatedRig):
+        scene = None
     if calibration is None:
         if scene is None:
             raise ValueError(

@@ -57,6 +57,8 @@ class VisionConfig:
         radius_tolerance: A detection is of a type when its radius is within this fraction
             of the type's radius (also the Hough search range).
         n_rays: Rays per circle in the sub-pixel refinement.
+        core_darkness: A bead's core is darker than this × the local mean brightness (an
+            empty ring, seen by the camera, is not).
         gate_um: Largest distance from a track's predicted position to its detection.
         impurity_contrast: A pixel is dark when below ``1 − this`` of the local background.
         impurity_min_radius_um: Smaller dark blobs are ignored (noise).
@@ -68,6 +70,7 @@ class VisionConfig:
     min_dist_factor: float = 0.5
     radius_tolerance: float = 0.2
     n_rays: int = 36
+    core_darkness: float = 0.7
     gate_um: float = 6.0
     impurity_contrast: float = 0.15
     impurity_min_radius_um: float = 0.8
@@ -79,6 +82,7 @@ class VisionConfig:
             "hough_param2": (1.0, 1000.0),
             "min_dist_factor": (0.1, 5.0),
             "radius_tolerance": (0.01, 0.5),
+            "core_darkness": (0.05, 1.0),
             "gate_um": (0.1, 1000.0),
             "impurity_contrast": (0.01, 0.9),
             "impurity_min_radius_um": (0.0, 100.0),
@@ -298,6 +302,17 @@ def detect_beads(
             min_rays=0.7,
         )
         centres = np.where(ok[:, None], centres, cand)
+    # a bead is dark inside (an empty ring or a halo is not): its core against the local mean
+    local = cv2.blur(fimg, (61, 61))
+    hh, ww = fimg.shape
+    core = np.zeros(n)
+    for dx, dy in ((0.0, 0.0), (0.3, 0.0), (-0.3, 0.0), (0.0, 0.3), (0.0, -0.3)):
+        ix = np.clip((centres[:, 0] + dx * rad_px).astype(int), 0, ww - 1)
+        iy = np.clip((centres[:, 1] + dy * rad_px).astype(int), 0, hh - 1)
+        core += fimg[iy, ix] / 5.0
+    cx = np.clip(centres[:, 0].astype(int), 0, ww - 1)
+    cy = np.clip(centres[:, 1].astype(int), 0, hh - 1)
+    ok &= core < cfg.core_darkness * local[cy, cx]
     if not ok.any():
         return empty
     # beads do not overlap: of overlapping circles keep the best fitted
