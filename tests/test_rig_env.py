@@ -124,3 +124,39 @@ def test_import_oet_gym_does_not_need_opencv():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert "pip install 'oet-gym[rig]'" in out.stdout
+
+
+def test_reset_catches_beads_where_they_are_and_carries_them_to_the_starts():
+    """The hardware path: beads are not at the requested starts; the traps carry them."""
+    sim = SimulatedRig(seed=4, **TASK)
+    dev = sim.devices()
+
+    class Offset:  # an operator who put every bead 4 µm right and 3 µm down of its start
+        def prepare(self, positions, types, rng):
+            sim.prepare(positions + np.array([4.0, 3.0]), types, rng)
+
+    cfg = oet_gym.make_config(**TASK)
+    backend = RigBackend(cfg, dev["camera"], dev["projector"], dev["calibration"], scene=Offset())
+    ref = oet_gym.parallel_env(cfg)
+    ref.reset(seed=0)
+    starts = ref.snapshot.trap_positions_um
+    state = backend.reset(starts, np.asarray(ref.snapshot.agent_types), np.random.default_rng(0))
+    np.testing.assert_allclose(state.trap_positions, starts, atol=0.5)
+    np.testing.assert_allclose(state.bead_positions, starts, atol=1.5)
+    np.testing.assert_allclose(sim.world.bead_positions, starts, atol=1.5)
+    assert state.trapped.all() and sim.world.trapped.all()
+    backend.close()
+    assert sim.projector.is_blank
+
+
+def test_reset_names_the_type_when_beads_are_missing():
+    from oet_gym.rig import ReplayCamera
+
+    sim = SimulatedRig(seed=0, **TASK)
+    cal = sim.calibrate()
+    w, h = cal.camera_size
+    empty = ReplayCamera([np.full((h, w), 140, np.uint8)] * 3)
+    cfg = oet_gym.make_config(**TASK)
+    backend = RigBackend(cfg, empty, sim.projector, cal)
+    with pytest.raises(RuntimeError, match="2 ps10 bead"):
+        backend.reset(np.array([[30.0, 30.0], [80.0, 80.0]]), np.array([0, 0]), None)
