@@ -82,6 +82,17 @@ class BasePolicy(ABC):
 
 
 _REGISTRY: dict[str, Callable[..., Policy]] = {}
+#: RL baselines of ``oet train-rl`` (``oet_agents.rl``), loaded with ``path=``.
+_RL_NAMES = ("ppo", "maskable-ppo", "dqn")
+
+
+def _is_rl_export(path: str) -> bool:
+    """True for an ``oet train-rl`` policy file (False if the ``rl`` extra is missing)."""
+    try:
+        from oet_agents.rl.policy import is_sb3_policy_file
+    except ImportError:
+        return False
+    return is_sb3_policy_file(path)
 
 
 def register_policy(name: str, factory: Callable[..., Policy]) -> None:
@@ -93,7 +104,9 @@ def make_policy(name_or_path: str, **kwargs: Any) -> Policy:
     """Build a policy by registered name (``"cbs"``, ``"ecbs"``, ``"pa"``, ``"greedy"``, …).
 
     A path to a ``.pt`` checkpoint (``oet train``'s ``best.pt``) builds the IHVIN-GAT policy
-    of that checkpoint (``make_policy("ihvin-gat", path=...)``).
+    of that checkpoint (``make_policy("ihvin-gat", path=...)``), or the RL policy of an
+    ``oet train-rl`` export (``policy.pt``; ``make_policy("ppo", path=...)``, also
+    ``"maskable-ppo"`` and ``"dqn"``; needs the ``rl`` extra).
 
     Raises:
         ValueError: for an unknown name (the message lists the known ones), or a checkpoint
@@ -106,7 +119,15 @@ def make_policy(name_or_path: str, **kwargs: Any) -> Policy:
 
         if not Path(name_or_path).is_file():
             raise ValueError(f"checkpoint {name_or_path!r} does not exist")
+        if _is_rl_export(name_or_path):
+            from oet_agents.rl.policy import make_sb3_policy
+
+            return make_sb3_policy(path=name_or_path, **kwargs)
         return make_ihvin_gat(path=name_or_path, **kwargs)  # type: ignore[no-any-return]
+    if name_or_path in _RL_NAMES:
+        from oet_agents.rl.policy import make_sb3_policy
+
+        return make_sb3_policy(name_or_path, **kwargs)
     if name_or_path == "ihvin-gat":
         from oet_agents.ihvin.policy import make_ihvin_gat
 
@@ -114,7 +135,7 @@ def make_policy(name_or_path: str, **kwargs: Any) -> Policy:
     try:
         factory = _REGISTRY[name_or_path]
     except KeyError:
-        known = sorted([*_REGISTRY, "ihvin-gat"])
+        known = sorted([*_REGISTRY, "ihvin-gat", *_RL_NAMES])
         raise ValueError(
             f"unknown policy {name_or_path!r}: known policies are {known} "
             "(or a path to a .pt checkpoint)"

@@ -1,8 +1,8 @@
 """The ``oet`` command line.
 
 ``oet demo`` (the main job), ``oet run``, ``oet patterns``, ``oet eval`` and
-``oet calibrate``, ``oet dataset`` (the expert data set); ``oet train`` comes with the
-learning issue.
+``oet calibrate``, ``oet dataset`` (the expert data set), ``oet train`` (IHVIN-GAT by
+imitation) and ``oet train-rl`` (the RL baselines).
 """
 
 from __future__ import annotations
@@ -520,6 +520,104 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     tr.set_defaults(func=_train, parser=tr)
 
 
+def _train_rl(args: argparse.Namespace) -> int:
+    from oet_agents.rl.config import RLTrainConfig
+    from oet_agents.rl.train import RLTrainError, train_rl
+
+    parser: argparse.ArgumentParser = args.parser
+    data: dict[str, Any] = {}
+    if args.config:
+        try:
+            data = json.loads(Path(args.config).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            parser.error(f"argument --config: {exc}")
+    for key in ("algo", "env", "timesteps", "out", "n_envs", "seed", "eval_episodes"):
+        value = getattr(args, key)
+        if value is not None:
+            data[key] = value
+    if args.checkpoint_every is not None:
+        data["checkpoint_every"] = args.checkpoint_every
+    env_config = dict(data.get("env_config") or RLTrainConfig().env_config)
+    for key, value in (
+        ("bead_counts", args.beads),
+        ("grid_shape", args.grid),
+        ("max_steps", args.max_steps),
+        ("backend", args.backend),
+    ):
+        if value is not None:
+            env_config[key] = value
+    data["env_config"] = env_config
+    for option, key in (("--rewards", "rewards"), ("--curriculum", "curriculum")):
+        text = getattr(args, key)
+        if text:
+            try:
+                data[key] = json.loads(text)
+            except json.JSONDecodeError as exc:
+                parser.error(f"argument {option}: not JSON ({exc})")
+    if args.quiet:
+        data["progress"] = False
+    try:
+        config = RLTrainConfig.from_dict(data)
+    except (ValueError, TypeError) as exc:
+        parser.error(str(exc))
+    try:
+        result = train_rl(config, resume=args.resume)
+    except RLTrainError as exc:
+        print(f"oet train-rl: error: {exc}", file=sys.stderr)
+        return 2
+    best = "" if result.best_success is None else f"; best eval SR {result.best_success:.2f}"
+    print(f"trained {result.timesteps} timesteps{best}; policy in {config.out}/policy.pt")
+    return 0
+
+
+def _add_train_rl(sub: argparse._SubParsersAction) -> None:
+    tr = sub.add_parser(
+        "train-rl",
+        help="train an RL baseline (PPO, MaskablePPO, DQN; needs the [rl] extra)",
+        description="Train a Stable-Baselines3 baseline: PPO or MaskablePPO with one policy "
+        "shared by every bead of the PettingZoo env (--env parallel), or DQN / PPO on "
+        "OETSingle-v0. Logs a progress line per checkpoint; writes last.zip (resumable), "
+        "policy.pt (for make_policy / oet eval), best_policy.pt and progress.jsonl to --out. "
+        "See docs/rl.md.",
+    )
+    tr.add_argument("--algo", default=None, choices=["ppo", "maskable-ppo", "dqn"])
+    tr.add_argument(
+        "--env", default=None, choices=["parallel", "OETSingle-v0"], help="(default: parallel)"
+    )
+    tr.add_argument("--timesteps", type=_positive_int, default=None, help="total timesteps")
+    tr.add_argument("--out", default=None, metavar="DIR", help="run folder (default: runs/rl)")
+    tr.add_argument("--config", default=None, metavar="JSON", help="a file of RLTrainConfig fields")
+    tr.add_argument(
+        "--beads", type=_int_list, default=None, metavar="COUNTS", help="beads per type"
+    )
+    tr.add_argument("--grid", type=_grid, default=None, metavar="ROWS,COLS", help="grid")
+    tr.add_argument("--max-steps", type=_positive_int, default=None, help="step limit")
+    tr.add_argument("--backend", default=None, choices=["kinematic", "physics"])
+    tr.add_argument(
+        "--rewards", default=None, metavar="JSON", help="reward shaping, e.g. '{\"progress\": 0.2}'"
+    )
+    tr.add_argument(
+        "--curriculum",
+        default=None,
+        metavar="JSON",
+        help='stages, e.g. \'[{"until": 100000, "bead_counts": [1, 0, 1]}]\'',
+    )
+    tr.add_argument("--n-envs", type=_positive_int, default=None, help="env copies")
+    tr.add_argument("--seed", type=_non_negative_int, default=None, help="seed")
+    tr.add_argument(
+        "--checkpoint-every", type=_positive_int, default=None, help="timesteps per checkpoint"
+    )
+    tr.add_argument(
+        "--eval-episodes",
+        type=_non_negative_int,
+        default=None,
+        help="rollout episodes evaluated at each checkpoint",
+    )
+    tr.add_argument("--resume", action="store_true", help="continue the run in --out")
+    tr.add_argument("--quiet", action="store_true", help="no progress lines")
+    tr.set_defaults(func=_train_rl, parser=tr)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``oet``."""
     parser = argparse.ArgumentParser(
@@ -603,6 +701,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_eval(sub)
     _add_dataset(sub)
     _add_train(sub)
+    _add_train_rl(sub)
     return parser
 
 

@@ -18,10 +18,17 @@ def register_envs() -> None:
     registry = gymnasium.envs.registration.registry
     if "OET-v0" not in registry:
         gymnasium.register(
-            id="OET-v0", entry_point="oet_gym.envs.gym_envs:OETEnv", disable_env_checker=False
+            id="OET-v0",
+            entry_point="oet_gym.envs.gym_envs:OETEnv",
+            vector_entry_point="oet_gym.envs.vector:OETVectorEnv",
+            disable_env_checker=False,
         )
     if "OETSingle-v0" not in registry:
-        gymnasium.register(id="OETSingle-v0", entry_point="oet_gym.envs.gym_envs:OETSingleEnv")
+        gymnasium.register(
+            id="OETSingle-v0",
+            entry_point="oet_gym.envs.gym_envs:OETSingleEnv",
+            vector_entry_point="oet_gym.envs.vector:OETSingleVectorEnv",
+        )
     if "OETRig-v0" not in registry:
         gymnasium.register(
             id="OETRig-v0", entry_point="oet_gym.rig.env:OETRigEnv", nondeterministic=True
