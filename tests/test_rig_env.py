@@ -160,3 +160,20 @@ def test_reset_names_the_type_when_beads_are_missing():
     backend = RigBackend(cfg, empty, sim.projector, cal)
     with pytest.raises(RuntimeError, match="2 ps10 bead"):
         backend.reset(np.array([[30.0, 30.0], [80.0, 80.0]]), np.array([0, 0]), None)
+
+
+def test_impurities_on_the_chip_reach_the_snapshot_without_faults():
+    task = {**TASK, "disturbances": {"impurity_count": 3}}
+    sim = SimulatedRig(seed=0, **task)
+    env = oet_gym.rig_env(**sim.devices(), **task)
+    env.reset(seed=1)
+    for _ in range(2):
+        _, _, _, _, infos = env.step({a: 0 for a in env.agents})
+        assert all(i["rig"]["faults"] == () for i in infos.values())
+    seen = env.snapshot.debris
+    truth = np.column_stack([sim.world.debris_positions, sim.world.debris_radii])
+    assert len(seen) == len(truth) == 3
+    d = np.linalg.norm(truth[:, None, :2] - seen[None, :, :2], axis=-1)
+    assert d.min(axis=1).max() < 1.0
+    np.testing.assert_allclose(seen[d.argmin(axis=1), 2], truth[:, 2], atol=1.0)
+    env.close()

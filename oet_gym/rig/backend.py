@@ -414,7 +414,10 @@ class RigBackend:
             )
             self._prev_traps = self._traps.copy()
             upd = self._tracker.update(det, motion)
+            known = self._debris.reshape(-1, 3)
             for j in upd.spurious.tolist():
+                if len(known) and _near_disc(det.positions_um[j], known):
+                    continue  # an impurity seen before: not a fault
                 self._fault(
                     "spurious_detection", None, f"at {det.positions_um[j].round(1).tolist()} µm"
                 )
@@ -478,7 +481,10 @@ class RigBackend:
         )
         spur = self._spurious
         if len(spur[0]):
-            discs = np.concatenate([discs, np.column_stack([spur[0], spur[1]])])
+            extra = np.column_stack([spur[0], spur[1]])
+            if len(discs):
+                extra = extra[[not _near_disc(p, discs) for p in spur[0]]]
+            discs = np.concatenate([discs, extra])
         return discs
 
     def _state(self) -> BackendState:
@@ -500,3 +506,9 @@ class RigBackend:
 
     def __getstate__(self) -> dict[str, Any]:  # devices cannot be pickled
         raise TypeError("RigBackend holds hardware handles and cannot be pickled")
+
+
+def _near_disc(point: np.ndarray, discs: np.ndarray, margin_um: float = 2.0) -> bool:
+    """True when ``point`` lies within a disc ``(x, y, r)`` of ``discs`` (plus a margin)."""
+    d = np.hypot(discs[:, 0] - point[0], discs[:, 1] - point[1])
+    return bool((d <= discs[:, 2] + margin_um).any())
