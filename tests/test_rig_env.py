@@ -59,6 +59,9 @@ def test_rig_env_has_the_simulated_envs_spaces_infos_and_snapshot():
     np.testing.assert_array_equal(snap_r.goals, snap_s.goals)
     for a in ref.possible_agents:
         np.testing.assert_array_equal(obs_r[a]["maps"], obs_s[a]["maps"])
+    frame = rig.backend.last_frame
+    assert frame.image.shape == rig.backend.calibration.camera_size[::-1]
+    assert len(rig.backend.last_detections) == len(ref.possible_agents)
     # the rig found the beads where the simulated chip has them
     np.testing.assert_allclose(snap_r.bead_positions_um, sim.world.bead_positions, atol=0.5)
     rig.close()

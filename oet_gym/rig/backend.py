@@ -221,6 +221,16 @@ class RigBackend:
         self._spurious: tuple[np.ndarray, np.ndarray] = (np.zeros((0, 2)), np.zeros(0))
         self._closed = False
 
+    @property
+    def last_frame(self) -> Frame | None:
+        """The latest camera frame the loop used (None before the first)."""
+        return self._last_frame
+
+    @property
+    def last_detections(self) -> Detections | None:
+        """The beads detected in :attr:`last_frame`."""
+        return self._last_detections
+
     # ------------------------------------------------------------------ protocol
     def reset(
         self, bead_positions: np.ndarray, bead_types: np.ndarray, rng: np.random.Generator
