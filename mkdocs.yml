@@ -32,6 +32,7 @@ nav:
       - Evaluation: evaluation.md
       - Expert data set: dataset.md
       - IHVIN-GAT model: ihvin_gat.md
+      - Reinforcement learning: rl.md
   - Real rig: rig.md
   - Benchmarks: benchmarks.md
   - Design: architecture.md

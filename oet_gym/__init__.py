@@ -19,6 +19,7 @@ from oet_gym.config import (
     make_config,
 )
 from oet_gym.envs import OETEnv, OETParallelEnv, OETSingleEnv, env, parallel_env
+from oet_gym.marl import marl_env
 from oet_gym.registration import ENV_IDS, register_envs
 from oet_gym.task.snapshot import TaskSnapshot
 
@@ -71,6 +72,7 @@ __all__ = [
     "calibrate_safe_distances",
     "env",
     "make_config",
+    "marl_env",
     "parallel_env",
     "rig_env",
 ]
