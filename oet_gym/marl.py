@@ -53,7 +53,7 @@ EVENT_CODES = {"none": 0, "arrived": 1, "escape": 2, "collision": 3}
 
 ObservationShape = Literal["flat", "masked", "dict"]
 
-#: The wrapper options each library is used with (examples/ and tests/test_marl_libs.py).
+#: The wrapper options each library is used with (examples/marl/ and tests/test_marl_libs.py).
 LIBRARY_SHAPES: dict[str, dict[str, Any]] = {
     "sb3": {"observation": "flat", "fixed_agents": True},
     "torchrl": {"observation": "masked", "fixed_agents": False},

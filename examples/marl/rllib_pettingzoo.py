@@ -7,7 +7,7 @@ ends, so that ``ParallelPettingZooEnv``'s ``"__all__"`` flags (``all()`` over th
 the step) mark the episode's end correctly.
 
     pip install "oet-gym[rllib]"
-    python examples/rllib_pettingzoo.py [--iterations 2]
+    python examples/marl/rllib_pettingzoo.py [--iterations 2]
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ bead is done; the action mask comes from the observation (``oet_gym.marl_env("to
 and TorchRL puts it in ``(group, "action_mask")``.
 
     pip install "oet-gym[torchrl]"
-    python examples/torchrl_pettingzoo.py [--iterations 3]
+    python examples/marl/torchrl_pettingzoo.py [--iterations 3]
 """
 
 from __future__ import annotations

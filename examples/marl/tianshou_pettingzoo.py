@@ -8,7 +8,7 @@ served by the same ``DQNPolicy`` object (parameter sharing) through
 ``MultiAgentPolicyManager``.
 
     pip install "oet-gym[tianshou]"
-    python examples/tianshou_pettingzoo.py [--iterations 3]
+    python examples/marl/tianshou_pettingzoo.py [--iterations 3]
 """
 
 from __future__ import annotations
