@@ -214,6 +214,30 @@ def test_rl_policy_in_evaluate_next_to_cbs(tmp_path):
     cbs = evaluate("cbs", FOUR, seeds=seeds, progress=False)
     assert ours.seeds == cbs.seeds == seeds
     assert 0.0 <= ours.summary.success_rate <= 1.0
+    from oet_gym.cli import main
+
+    args = [
+        "eval",
+        "--policy",
+        str(tmp_path / "run" / "policy.pt"),
+        "--expert",
+        "cbs",
+        "--seeds",
+        "0,1",
+        "--beads",
+        "2,0,2",
+        "--grid",
+        "12,12",
+        "--max-steps",
+        "24",
+        "--backend",
+        "kinematic",
+        "--quiet",
+        "--out",
+        str(tmp_path / "eval.json"),
+    ]
+    assert main(args) == 0
+    assert json.loads((tmp_path / "eval.json").read_text())["seeds"] == seeds
 
 
 def test_cli_train_rl_smoke_and_resume(tmp_path, capsys):
