@@ -124,6 +124,13 @@ def test_curriculum_switches_bead_counts_by_timesteps():
     assert cfg.stage_at(0).bead_counts == (1, 0, 1) and cfg.stage_at(10) is None
 
 
+def test_curriculum_impurity_stage():
+    cfg = RLTrainConfig(env_config=FOUR, curriculum=({"until": 100, "impurity_count": 3},))
+    env = CurriculumParallelEnv(cfg)
+    _, infos = env.reset(seed=0)
+    assert len(next(iter(infos.values()))["snapshot"].debris) == 3
+
+
 def test_config_validation():
     with pytest.raises(ValueError, match="algo"):
         RLTrainConfig(algo="sac")
