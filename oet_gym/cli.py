@@ -462,6 +462,7 @@ def _train(args: argparse.Namespace) -> int:
         dagger_rounds=args.dagger_rounds,
         dagger_cases=args.dagger_cases,
         max_scenes=args.max_scenes,
+        epoch_scenes=args.epoch_scenes,
         model=model,
         progress=not args.quiet,
     )
@@ -508,6 +509,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     )
     tr.add_argument(
         "--max-scenes", type=_positive_int, default=None, help="use at most N training scenes"
+    )
+    tr.add_argument(
+        "--epoch-scenes",
+        type=_positive_int,
+        default=None,
+        help="scenes per epoch, drawn afresh each epoch (default: all, one full pass)",
     )
     tr.add_argument(
         "--model",

@@ -200,3 +200,21 @@ def test_policy_save_load_gives_identical_actions(tmp_path: Path) -> None:
     run_episode(env, first, seed=3, on_decision=check)
     env.close()
     assert seen
+
+
+def test_scenes_are_kept_bit_packed_and_unpack_exactly(data: Path) -> None:
+    scenes = load_scenes(data, "train")
+    s = scenes[0]
+    assert s.map_shape == (3, 16, 16)
+    assert s.maps.shape == (len(s.actions), 3 * 16 * 16 // 8)
+    full = s.unpacked()
+    assert full.maps.shape == (len(s.actions), 3, 16, 16) and full.maps.max() == 1
+    assert np.array_equal(full.packed().maps, s.maps)
+    assert np.array_equal(augment_scene(s, 3).maps, augment_scene(full, 3).maps)
+
+
+def test_epoch_scenes_draws_that_many_scenes_per_epoch(data: Path, tmp_path: Path) -> None:
+    n = len(load_scenes(data, "train"))
+    result = train(_config(data, tmp_path, epochs=2, val_cases=0, epoch_scenes=20))
+    assert [r["scenes_seen"] for r in result.history] == [20, 20]
+    assert all(r["scenes"] == n > 20 for r in result.history)

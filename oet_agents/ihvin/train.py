@@ -90,6 +90,9 @@ class TrainConfig:
         dagger_cases: Cases rolled out per DAgger round.
         expert: Expert that relabels DAgger states (``make_policy`` name).
         max_scenes: Use at most this many training scenes of the data set (None: all).
+        epoch_scenes: Scenes per epoch, drawn afresh (without replacement) from all the
+            training scenes each epoch (None: every scene, one full pass). Shorter epochs
+            validate and checkpoint more often on a slow machine.
         model: Fields of :class:`IHVINGATConfig` (``grid_shape`` and ``n_types`` are taken
             from the data set when not given).
         progress: Show tqdm progress bars.
@@ -107,6 +110,7 @@ class TrainConfig:
     dagger_cases: int = 4
     expert: str = "ecbs"
     max_scenes: int | None = None
+    epoch_scenes: int | None = None
     model: dict[str, Any] = field(default_factory=dict)
     progress: bool = True
 
@@ -127,17 +131,44 @@ class TrainResult:
 # ---------------------------------------------------------------------- data
 @dataclass
 class Scene:
-    """One env step: the active beads' inputs and expert actions (numpy, unpadded)."""
+    """One env step: the active beads' inputs and expert actions (numpy, unpadded).
 
-    maps: np.ndarray  # (A, 3, H, W) uint8
+    ``maps`` is ``(A, 3, H, W)`` uint8 (0/1), or, in the bit-packed form that training
+    keeps in memory (:meth:`packed`, 8 times smaller), ``(A, ceil(3 H W / 8))`` uint8 with
+    ``map_shape = (3, H, W)``; :meth:`unpacked` restores it exactly.
+    """
+
+    maps: np.ndarray  # (A, 3, H, W) uint8, or (A, bytes) bit-packed
     positions: np.ndarray  # (A, 2) float32 cells (row, col)
     types: np.ndarray  # (A,) int64
     actions: np.ndarray  # (A,) int64
     rs: np.ndarray  # (T, T) float32 r_s in cells
+    map_shape: tuple[int, int, int] | None = None  # set while ``maps`` is bit-packed
+
+    def packed(self) -> Scene:
+        """The scene with its binary maps bit-packed (no-op when packed already)."""
+        if self.map_shape is not None:
+            return self
+        a = self.maps.shape[0]
+        bits = np.packbits(self.maps.reshape(a, -1).astype(bool), axis=1)
+        shape = tuple(int(d) for d in self.maps.shape[1:])
+        return dataclasses.replace(self, maps=bits, map_shape=shape)  # type: ignore[arg-type]
+
+    def unpacked(self) -> Scene:
+        """The scene with ``(A, 3, H, W)`` uint8 maps (no-op when unpacked already)."""
+        if self.map_shape is None:
+            return self
+        a, size = self.maps.shape[0], int(np.prod(self.map_shape))
+        maps = np.unpackbits(self.maps, axis=1, count=size).reshape(a, *self.map_shape)
+        return dataclasses.replace(self, maps=maps, map_shape=None)
 
 
 def load_scenes(root: str | Path, split: str, limit: int | None = None) -> list[Scene]:
-    """Every step of ``split`` as a :class:`Scene`, in data set order (maps kept as uint8).
+    """Every step of ``split`` as a bit-packed :class:`Scene`, in data set order.
+
+    The binary maps are kept bit-packed (:meth:`Scene.packed`): 3 H W / 8 bytes per sample,
+    384 bytes on the default 32 × 32 grid, so the paper's 1000 training cases (about
+    160,000 samples) take about 60 MB.
 
     Raises:
         TrainError: if the folder is not a data set, a shard is bad (the message names the
@@ -154,7 +185,7 @@ def load_scenes(root: str | Path, split: str, limit: int | None = None) -> list[
                     types=step["bead_type"],
                     actions=step["action"],
                     rs=np.asarray(step["rs_cells"], dtype=np.float32),
-                )
+                ).packed()
             )
             if limit is not None and len(scenes) >= limit:
                 break
@@ -177,6 +208,7 @@ def augment_scene(scene: Scene, g: int) -> Scene:
     so every offset between beads becomes ``DIHEDRAL_MATRICES[g] @ offset``; the labels
     map through ``dihedral_action_permutations()[g]``.
     """
+    scene = scene.unpacked()
     if g == 0:
         return scene
     h, w = scene.maps.shape[-2:]
@@ -193,6 +225,7 @@ def augment_scene(scene: Scene, g: int) -> Scene:
 
 def collate(scenes: Sequence[Scene]) -> tuple[dict[str, Tensor], Tensor]:
     """Padded model inputs ``(B, N, ...)`` and labels ``(B, N)`` (``-100`` on padding)."""
+    scenes = [s.unpacked() for s in scenes]
     b, n = len(scenes), max(len(s.actions) for s in scenes)
     h, w = scenes[0].maps.shape[-2:]
     maps = torch.zeros(b, n, 3, h, w)
@@ -293,7 +326,7 @@ def dagger_scenes(model: IHVINGAT, spec: Any, seed: int, rnd: int, n_cases: int,
                 types=np.array([int(observations[a]["bead_type"]) for a in active]),
                 actions=np.array([int(labels[a]) for a in active]),
                 rs=np.asarray(snap.safe_distances / snap.cell_um, dtype=np.float32),
-            )
+            ).packed()
         )
 
     for i in range(n_cases):
@@ -317,9 +350,11 @@ def _scene_arrays(scenes: Sequence[Scene]) -> list[dict[str, np.ndarray]]:
     return [dataclasses.asdict(s) for s in scenes]
 
 
-def _batches(n: int, batch_size: int, rng: np.random.Generator) -> Iterator[np.ndarray]:
-    order = rng.permutation(n)
-    for lo in range(0, n, batch_size):
+def _batches(
+    n: int, batch_size: int, rng: np.random.Generator, limit: int | None = None
+) -> Iterator[np.ndarray]:
+    order = rng.permutation(n)[:limit]
+    for lo in range(0, len(order), batch_size):
         yield order[lo : lo + batch_size]
 
 
@@ -345,7 +380,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
     # Data: the training scenes and the validation split (for the validation loss).
     train_scenes = load_scenes(config.data, "train", config.max_scenes)
     val_scenes = load_scenes(config.data, "val", config.max_scenes)
-    h, w = train_scenes[0].maps.shape[-2:]
+    h, w = train_scenes[0].unpacked().maps.shape[-2:]
     model_kwargs: dict[str, Any] = {
         "grid_shape": (h, w),
         "n_types": int(train_scenes[0].rs.shape[0]),
@@ -384,7 +419,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
         model.train()
         total, count = 0.0, 0
         bar = tqdm(
-            list(_batches(len(scenes), config.batch_size, rng)),
+            list(_batches(len(scenes), config.batch_size, rng, config.epoch_scenes)),
             desc=f"epoch {epoch + 1}/{config.epochs}",
             disable=not config.progress,
             leave=False,
@@ -409,6 +444,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
             "val_loss": val_loss,
             "val_success": sr,
             "scenes": len(scenes),
+            "scenes_seen": min(len(scenes), config.epoch_scenes or len(scenes)),
         }
 
         # DAgger: roll the policy out, let the expert relabel, keep the scenes.
