@@ -85,6 +85,8 @@ class EpisodeRecord:
         decision_time_median_ms: Median of the policy's time per step.
         decision_time_p95_ms: 95th percentile of the policy's time per step.
         decision_times_ms: The policy's time for every step (timing; pooled by the summary).
+        policy_stats: The policy's ``stats()`` after the episode, for policies that have
+            one (the shield's counters of replaced actions), else None.
     """
 
     seed: int
@@ -105,6 +107,7 @@ class EpisodeRecord:
     decision_time_median_ms: float
     decision_time_p95_ms: float
     decision_times_ms: list[float] = field(default_factory=list, repr=False)
+    policy_stats: dict[str, float] | None = None
 
     @property
     def accuracy_rate(self) -> float | None:
@@ -455,10 +458,16 @@ class _Runner:
             decision_time_median_ms=m.decision_time_ms["median"],
             decision_time_p95_ms=m.decision_time_ms["p95"],
             decision_times_ms=list(m.decision_times_ms),
+            policy_stats=_policy_stats(self.policy),
         )
 
     def close(self) -> None:
         self.env.close()
+
+
+def _policy_stats(policy: Any) -> dict[str, float] | None:
+    stats = getattr(policy, "stats", None)
+    return {k: float(v) for k, v in stats().items()} if callable(stats) else None
 
 
 _WORKER: _Runner | None = None

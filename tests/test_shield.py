@@ -75,3 +75,16 @@ def test_ihvin_gat_by_name_or_checkpoint_path(tmp_path):
     # an untrained model behind the shield still loses no bead
     m = run_episode(oet_gym.parallel_env(**dict(SMALL, max_steps=15)), shielded, seed=0)
     assert m.escapes == 0 and m.collisions == 0
+
+
+def test_evaluate_records_the_shield_counters_per_episode():
+    from oet_agents import evaluate
+
+    policy = ShieldedPolicy("random", expert="ecbs")
+    result = evaluate(policy, dict(SMALL, max_steps=10), seeds=[0, 1], progress=False)
+    stats = [r.policy_stats for r in result.records]
+    assert all(s is not None and s["actions_total"] > 0 for s in stats)
+    assert sum(s["actions_replaced"] for s in stats) > 0
+    # a policy without stats() records None
+    plain = evaluate("random", dict(SMALL, max_steps=10), seeds=[0], progress=False)
+    assert plain.records[0].policy_stats is None
