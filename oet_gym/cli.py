@@ -463,6 +463,7 @@ def _train(args: argparse.Namespace) -> int:
         dagger_cases=args.dagger_cases,
         max_scenes=args.max_scenes,
         epoch_scenes=args.epoch_scenes,
+        val_scenes=args.val_scenes,
         model=model,
         progress=not args.quiet,
     )
@@ -515,6 +516,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         type=_positive_int,
         default=None,
         help="scenes per epoch, drawn afresh each epoch (default: all, one full pass)",
+    )
+    tr.add_argument(
+        "--val-scenes",
+        type=_positive_int,
+        default=None,
+        help="validation loss on the first N validation scenes (default: all)",
     )
     tr.add_argument(
         "--model",

@@ -215,6 +215,7 @@ def test_scenes_are_kept_bit_packed_and_unpack_exactly(data: Path) -> None:
 
 def test_epoch_scenes_draws_that_many_scenes_per_epoch(data: Path, tmp_path: Path) -> None:
     n = len(load_scenes(data, "train"))
-    result = train(_config(data, tmp_path, epochs=2, val_cases=0, epoch_scenes=20))
+    result = train(_config(data, tmp_path, epochs=2, val_cases=0, epoch_scenes=20, val_scenes=5))
     assert [r["scenes_seen"] for r in result.history] == [20, 20]
+    assert all(np.isfinite(r["val_loss"]) for r in result.history)
     assert all(r["scenes"] == n > 20 for r in result.history)

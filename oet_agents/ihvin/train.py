@@ -93,6 +93,8 @@ class TrainConfig:
         epoch_scenes: Scenes per epoch, drawn afresh (without replacement) from all the
             training scenes each epoch (None: every scene, one full pass). Shorter epochs
             validate and checkpoint more often on a slow machine.
+        val_scenes: Compute the validation loss on the first this many validation scenes
+            (None: all of them).
         model: Fields of :class:`IHVINGATConfig` (``grid_shape`` and ``n_types`` are taken
             from the data set when not given).
         progress: Show tqdm progress bars.
@@ -111,6 +113,7 @@ class TrainConfig:
     expert: str = "ecbs"
     max_scenes: int | None = None
     epoch_scenes: int | None = None
+    val_scenes: int | None = None
     model: dict[str, Any] = field(default_factory=dict)
     progress: bool = True
 
@@ -379,7 +382,8 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
 
     # Data: the training scenes and the validation split (for the validation loss).
     train_scenes = load_scenes(config.data, "train", config.max_scenes)
-    val_scenes = load_scenes(config.data, "val", config.max_scenes)
+    val_limit = min(x for x in (config.max_scenes, config.val_scenes, 1 << 62) if x)
+    val_scenes = load_scenes(config.data, "val", val_limit)
     h, w = train_scenes[0].unpacked().maps.shape[-2:]
     model_kwargs: dict[str, Any] = {
         "grid_shape": (h, w),
