@@ -16,6 +16,13 @@ mixed joint move still breaks a constraint, every bead takes the expert's action
 expert's joint move is conflict-free whenever it has a plan); if even that fails (the
 expert found no plan), the offending beads stop. The shield counts the steps it changed
 and the actions it replaced.
+
+Algorithm 1 loops until every bead has arrived; an env episode has a step limit, and a
+learned policy can also fail by wandering (two beads that keep giving way to each other).
+So the shield also watches progress (``patience``, our addition): a bead whose distance
+to its assigned goal has not fallen below its best for ``patience`` steps is handed to the
+expert for the rest of the episode (its actions are the expert's, checked like the rest);
+``stats()["beads_handed_over"]`` counts them. ``patience=None`` switches this off.
 """
 
 from __future__ import annotations
@@ -96,18 +103,54 @@ class ShieldedPolicy:
         self,
         policy: Policy | str,
         expert: Policy | str = "cbs",
+        patience: int | None = 10,
         **expert_kwargs: Any,
     ) -> None:
-        """Wrap ``policy`` (an object or a registered name) with ``expert`` as the repair."""
+        """Wrap ``policy`` (an object or a registered name) with ``expert`` as the repair.
+
+        Args:
+            policy: The policy to shield.
+            expert: The repair (and the hand-over policy of stalled beads).
+            patience: Steps without a new best distance to the goal after which a bead
+                is handed to the expert (None: never).
+            **expert_kwargs: Passed to ``make_policy(expert)``.
+        """
+        if patience is not None and (not isinstance(patience, int) or patience < 1):
+            raise ValueError(f"ShieldedPolicy: patience must be a positive int or None, "
+                             f"got {patience!r}")  # fmt: skip
         self.policy = make_policy(policy) if isinstance(policy, str) else policy
         self.expert = make_policy(expert, **expert_kwargs) if isinstance(expert, str) else expert
+        self.patience = patience
+        self._reset_counters()
+
+    def _reset_counters(self) -> None:
         self.steps = self.steps_shielded = self.actions_total = self.actions_replaced = 0
+        self._best: dict[AgentID, tuple[float, int, tuple[float, float]]] = {}
+        self.handed_over: set[AgentID] = set()
 
     def reset(self, seed: int | None = None) -> None:
         """Reset both policies and the counters."""
         self.policy.reset(seed)
         self.expert.reset(seed)
-        self.steps = self.steps_shielded = self.actions_total = self.actions_replaced = 0
+        self._reset_counters()
+
+    def _watch(self, snapshot: TaskSnapshot, agents: list[AgentID]) -> None:
+        """Hand beads that made no progress for ``patience`` steps to the expert."""
+        if self.patience is None:
+            return
+        for a in agents:
+            if a in self.handed_over:
+                continue
+            i = snapshot.index(a)
+            if int(snapshot.status[i]) != ACTIVE:
+                continue
+            goal = (float(snapshot.goals[i][0]), float(snapshot.goals[i][1]))
+            dist = float(np.hypot(*(snapshot.cells[i] - snapshot.goals[i])))
+            best = self._best.get(a)
+            if best is None or best[2] != goal or dist < best[0]:
+                self._best[a] = (dist, snapshot.step, goal)  # new goal or progress
+            elif snapshot.step - best[1] >= self.patience:
+                self.handed_over.add(a)
 
     @property
     def shield_rate(self) -> float:
@@ -122,6 +165,7 @@ class ShieldedPolicy:
             "actions_total": self.actions_total,
             "actions_replaced": self.actions_replaced,
             "shield_rate": self.shield_rate,
+            "beads_handed_over": len(self.handed_over),
         }
 
     def act(
@@ -137,11 +181,21 @@ class ShieldedPolicy:
         free = _free_by_type(snapshot, MAPFProblem)
         self.steps += 1
         self.actions_total += len(proposed)
+        self._watch(snapshot, list(proposed))
+        handed = [a for a in proposed if a in self.handed_over]
+        expert: dict[AgentID, int] | None = None
+        if handed:
+            expert = {a: int(v) for a, v in self.expert.act(observations, infos).items()}
+            proposed_by_policy = proposed
+            proposed = {a: (expert.get(a, 0) if a in self.handed_over else v)
+                        for a, v in proposed.items()}  # fmt: skip
+            self.actions_replaced += sum(proposed[a] != proposed_by_policy[a] for a in handed)
         bad = violations(snapshot, proposed, free)
         if not bad:
             return proposed
         self.steps_shielded += 1
-        expert = {a: int(v) for a, v in self.expert.act(observations, infos).items()}
+        if expert is None:
+            expert = {a: int(v) for a, v in self.expert.act(observations, infos).items()}
         mixed = {a: (expert.get(a, 0) if a in bad else v) for a, v in proposed.items()}
         out = mixed
         if violations(snapshot, mixed, free):
