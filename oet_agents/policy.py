@@ -128,14 +128,16 @@ def make_policy(name_or_path: str, **kwargs: Any) -> Policy:
         from oet_agents.rl.policy import make_sb3_policy
 
         return make_sb3_policy(name_or_path, **kwargs)
-    if name_or_path == "ihvin-gat":
+    if name_or_path in ("ihvin-gat", "ihvin-gat-shielded"):
         from oet_agents.ihvin.policy import make_ihvin_gat
 
+        if name_or_path == "ihvin-gat-shielded":
+            kwargs = {"shield": True, **kwargs}
         return make_ihvin_gat(**kwargs)  # type: ignore[no-any-return]
     try:
         factory = _REGISTRY[name_or_path]
     except KeyError:
-        known = sorted([*_REGISTRY, "ihvin-gat", *_RL_NAMES])
+        known = sorted([*_REGISTRY, "ihvin-gat", "ihvin-gat-shielded", *_RL_NAMES])
         raise ValueError(
             f"unknown policy {name_or_path!r}: known policies are {known} "
             "(or a path to a .pt checkpoint)"

@@ -23,10 +23,18 @@ So the shield also watches progress (``patience``, our addition): a bead whose d
 to its assigned goal has not fallen below its best for ``patience`` steps is handed to the
 expert for the rest of the episode (its actions are the expert's, checked like the rest);
 ``stats()["beads_handed_over"]`` counts them. ``patience=None`` switches this off.
+
+A bead that arrives becomes a fixed obstacle (its footprint) for the rest of the episode,
+so an arrival can wall another bead off from every free goal of its type, a dead end no
+policy can leave. Before the move the shield therefore checks that each active bead that
+could reach a free goal of its type (8-connected, on the cells its type may occupy) still
+can once this step's arrivals are in place; if an arrival would cut one off, the arriving
+beads and the beads cut off are handed to the expert, whose joint plan orders them.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
@@ -39,7 +47,7 @@ from oet_gym.task.grid import cell_centres
 from oet_gym.task.snapshot import ACTIVE, ARRIVED, TaskSnapshot
 from oet_gym.types import AgentID
 
-__all__ = ["ShieldedPolicy", "violations"]
+__all__ = ["ShieldedPolicy", "sealing_arrivals", "violations"]
 
 
 def violations(
@@ -82,6 +90,59 @@ def violations(
     for i, j in pairs:
         bad.update(k for k in (i, j) if active[k])
     return {snapshot.agent_ids[i] for i in bad}
+
+
+def sealing_arrivals(
+    snapshot: TaskSnapshot, actions: Mapping[AgentID, int], free: np.ndarray | None = None
+) -> set[AgentID]:
+    """Arrivals of this move that would wall an active bead off from all its free goals.
+
+    Returns the arriving beads and the beads they cut off (empty if none): a bead counts
+    as cut off if a free goal of its type is reachable now (8-connected, on the cells its
+    type may occupy) and none is once the beads that end this move on their goals have
+    become fixed obstacles.
+    """
+    from scipy.ndimage import label
+
+    from oet_agents.mapf import MAPFProblem
+
+    n = snapshot.n_agents
+    h, w = snapshot.grid_shape
+    act = np.zeros(n, dtype=np.int64)
+    for agent, a in actions.items():
+        act[snapshot.index(agent)] = int(a)
+    active = snapshot.status == ACTIVE
+    end = np.where(active[:, None], snapshot.cells + ACTION_DELTAS[act], snapshot.cells)
+    arriving = active & np.all(end == snapshot.goals, axis=1)
+    if not arriving.any() or arriving.sum() == active.sum():
+        return set()
+    if free is None:
+        free = _free_by_type(snapshot, MAPFProblem)
+    status = snapshot.status.copy()
+    status[arriving] = ARRIVED
+    cells = end.astype(snapshot.cells.dtype)
+    after = _free_by_type(dataclasses.replace(snapshot, status=status, cells=cells), MAPFProblem)
+    taken = {(int(r), int(c)) for r, c in snapshot.goals[arriving]}
+    eight = np.ones((3, 3), dtype=bool)
+    cut: set[int] = set()
+    for t in np.unique(snapshot.agent_types[active & ~arriving]).tolist():
+        goals = [(int(r), int(c)) for r, c in snapshot.free_goals[t]]
+        before_lab, _ = label(free[t], structure=eight)
+        after_lab, _ = label(after[t], structure=eight)
+        for i in np.flatnonzero(active & ~arriving & (snapshot.agent_types == t)).tolist():
+            r, c = (int(x) for x in snapshot.cells[i])
+            if not (0 <= r < h and 0 <= c < w) or before_lab[r, c] == 0:
+                continue
+            reach_now = any(before_lab[g] == before_lab[r, c] for g in goals)
+            if not reach_now:
+                continue
+            if after_lab[r, c] == 0:
+                continue  # its own cell is covered: the conflict check deals with that
+            if not any(after_lab[g] == after_lab[r, c] for g in goals if g not in taken):
+                cut.add(i)
+    if not cut:
+        return set()
+    return {snapshot.agent_ids[i] for i in (*np.flatnonzero(arriving).tolist(), *cut)}
 
 
 def _free_by_type(snapshot: TaskSnapshot, problem_cls: Any) -> np.ndarray:
@@ -182,6 +243,7 @@ class ShieldedPolicy:
         self.steps += 1
         self.actions_total += len(proposed)
         self._watch(snapshot, list(proposed))
+        self.handed_over.update(sealing_arrivals(snapshot, proposed, free))
         handed = [a for a in proposed if a in self.handed_over]
         expert: dict[AgentID, int] | None = None
         if handed:

@@ -77,6 +77,14 @@ def _episode_job(
         f"beads={cfg.n_beads} ({counts})"
     )
     print(metrics.summary())
+    stats = getattr(policy, "stats", None)
+    if callable(stats):
+        st = stats()
+        print(
+            f"shield: {int(st['actions_replaced'])} of {int(st['actions_total'])} actions "
+            f"replaced by the expert ({100 * st['shield_rate']:.1f} %), "
+            f"{int(st.get('beads_handed_over', 0))} stalled beads handed over"
+        )
     files = [*written, final, *plots, out / "metrics.json"]
     print(f"wrote {', '.join(str(f) for f in files)} ({len(frames)} frames)")
     return 0
@@ -640,10 +648,12 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser(
         "demo",
-        help="the main job: the pinwheel micropattern with the expert, metrics and pictures",
+        help="the main job: the pinwheel micropattern with IHVIN-GAT, metrics and pictures",
         description="Run the default micropattern episode: the pinwheel pattern (paper "
         "Fig. 9a: 8 × 20 µm and 12 × 10 µm beads) on the physics simulator, driven by the "
-        "planning expert; print a metrics summary and write the animation, the final frame, "
+        "learned IHVIN-GAT policy shipped with the package behind the Algorithm 1 shield "
+        "(the CBS expert repairs unsafe actions and takes over stalled beads); print a "
+        "metrics summary and write the animation, the final frame, "
         "the trajectory plot (Fig. 8b), the distance-to-goal plot (Fig. 8c) and the metrics "
         "JSON to the output folder.",
     )
@@ -652,7 +662,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--backend", default="physics", choices=["physics", "kinematic"], help="world model"
     )
     demo.add_argument(
-        "--policy", default="cbs", help="policy name (default: cbs, the planning expert)"
+        "--policy",
+        default="ihvin-gat-shielded",
+        help="policy name or .pt checkpoint (default: ihvin-gat-shielded; cbs: the expert)",
     )
     demo.add_argument("--seed", type=int, default=0, help="episode seed")
     demo.add_argument("--max-steps", type=_positive_int, default=120, help="step limit")

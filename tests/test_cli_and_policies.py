@@ -22,12 +22,13 @@ def _oet(*args, timeout=300):
 
 
 def test_demo_writes_what_it_promises(tmp_path):
-    # the default main job: pinwheel, 20 beads of two types, physics, the CBS expert
+    # the default main job: pinwheel, 20 beads of two types, physics, shielded IHVIN-GAT
     out = tmp_path / "demo"
     proc = _oet("demo", "--out", str(out), "--quiet")
     assert proc.returncode == 0, proc.stderr
     assert "pattern=pinwheel" in proc.stdout and "beads=20 (12 × ps10, 8 × ps20)" in proc.stdout
     assert "success=" in proc.stdout and "arrived=" in proc.stdout
+    assert "policy=ihvin-gat-shielded" in proc.stdout and "shield: " in proc.stdout
     frames = iio.imread(out / "episode.gif")
     assert frames.ndim == 4 and frames.shape[-1] == 3 and frames.dtype == np.uint8
     metrics = json.loads((out / "metrics.json").read_text())

@@ -60,11 +60,19 @@ def test_shield_leaves_safe_actions_alone():
 
 
 def test_ihvin_gat_by_name_or_checkpoint_path(tmp_path):
-    from oet_agents.ihvin import IHVINGAT, IHVINGATConfig
-    from oet_agents.ihvin.policy import IHVINGATPolicy
+    # without a path: the checkpoint shipped in the package, as its model card says
+    import hashlib
 
-    with pytest.raises(ValueError, match="needs path=CHECKPOINT"):
-        make_policy("ihvin-gat")
+    from oet_agents.ihvin import IHVINGAT, IHVINGATConfig
+    from oet_agents.ihvin.policy import IHVINGATPolicy, shipped_checkpoint, shipped_model_card
+
+    shipped = make_policy("ihvin-gat")
+    assert isinstance(shipped, IHVINGATPolicy)
+    assert shipped.model.config.variant == "ihvin-gat"
+    card = shipped_model_card()
+    assert card["sha256"] == hashlib.sha256(shipped_checkpoint().read_bytes()).hexdigest()
+    assert card["data"]["generator"]["sampler"]["bead_counts"] == [[6, 6, 6]]
+    assert isinstance(make_policy("ihvin-gat-shielded"), ShieldedPolicy)
     with pytest.raises(ValueError, match="does not exist"):
         make_policy(str(tmp_path / "missing.pt"))
     path = tmp_path / "tiny.pt"
@@ -88,3 +96,60 @@ def test_evaluate_records_the_shield_counters_per_episode():
     # a policy without stats() records None
     plain = evaluate("random", dict(SMALL, max_steps=10), seeds=[0], progress=False)
     assert plain.records[0].policy_stats is None
+
+
+class _Still:
+    """Never moves: without the watchdog every episode times out."""
+
+    def reset(self, seed=None):
+        pass
+
+    def act(self, observations, infos):
+        return {a: 0 for a in observations}
+
+
+def test_stalled_beads_are_handed_to_the_expert():
+    env = oet_gym.parallel_env(**SMALL)
+    m = run_episode(env, ShieldedPolicy(_Still(), expert="ecbs", patience=None), seed=0)
+    assert not m.success and m.escapes == m.collisions == 0
+    policy = ShieldedPolicy(_Still(), expert="ecbs", patience=3)
+    m = run_episode(env, policy, seed=0)
+    assert m.success, m.summary()
+    assert policy.stats()["beads_handed_over"] == m.n_agents
+    assert policy.actions_replaced > 0
+    with pytest.raises(ValueError, match="patience"):
+        ShieldedPolicy(_Still(), patience=0)
+
+
+def test_an_arrival_that_walls_off_another_bead_is_handed_to_the_expert():
+    from oet_agents.shield import sealing_arrivals
+    from oet_gym.actions import Action
+
+    # a wall of obstacles in column 6 with one gap at row 8; the ps10 bead's goal is the
+    # gap, the ps15 bead's goal lies behind it: the ps10 bead must not arrive first
+    def um(rc):
+        return (rc[1] * 10 + 5.0, rc[0] * 10 + 5.0)
+
+    cfg = dict(
+        SMALL,
+        bead_counts=(1, 1, 0),
+        obstacle_cells=tuple((r, 6) for r in range(16) if r != 8),
+        starts_um=(um((8, 7)), um((8, 12))),
+        goals_um=(um((8, 6)), um((8, 2))),
+    )
+    snap = _snapshot(oet_gym.parallel_env(**cfg), 0)
+    a, b = snap.agent_ids
+    assert sealing_arrivals(snap, {a: int(Action.LEFT), b: 0}) == {a, b}
+    assert sealing_arrivals(snap, {a: 0, b: int(Action.LEFT)}) == set()
+
+    class Left:
+        def reset(self, seed=None):
+            pass
+
+        def act(self, observations, infos):
+            return {agent: int(Action.LEFT) for agent in observations}
+
+    assert not run_episode(oet_gym.parallel_env(**cfg), Left(), seed=0).success
+    shielded = ShieldedPolicy(Left(), expert="cbs", patience=None)
+    m = run_episode(oet_gym.parallel_env(**cfg), shielded, seed=0)
+    assert m.success and shielded.stats()["beads_handed_over"] == 2

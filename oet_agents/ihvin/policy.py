@@ -8,8 +8,10 @@ are no longer active (the parallel env hands over their final observation) get S
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -19,9 +21,31 @@ from oet_agents.ihvin.inputs import inputs_from_env
 from oet_agents.ihvin.model import IHVINGAT
 from oet_gym.types import AgentID
 
-__all__ = ["IHVINGATPolicy"]
+__all__ = ["IHVINGATPolicy", "make_ihvin_gat", "shipped_checkpoint", "shipped_model_card"]
 
 _ACTIVE = 0
+
+#: File name (in ``oet_agents/checkpoints/``) of the checkpoint that ships with the package.
+SHIPPED = "ihvin-gat-18.pt"
+
+
+def shipped_checkpoint() -> Path:
+    """Path of the IHVIN-GAT checkpoint shipped inside the package (trained on 18 beads).
+
+    Its model card (data, command, wall time, metrics) is :func:`shipped_model_card`.
+
+    Raises:
+        FileNotFoundError: if the installed package lacks the file.
+    """
+    path = Path(__file__).resolve().parents[1] / "checkpoints" / SHIPPED
+    if not path.is_file():
+        raise FileNotFoundError(f"the shipped checkpoint {path} is missing from the install")
+    return path
+
+
+def shipped_model_card() -> dict[str, Any]:
+    """The shipped checkpoint's model card (``ihvin-gat-18.json`` next to it)."""
+    return dict(json.loads(shipped_checkpoint().with_suffix(".json").read_text("utf-8")))
 
 
 class IHVINGATPolicy:
@@ -85,21 +109,19 @@ def make_ihvin_gat(
     """``make_policy("ihvin-gat", path=..., shield=...)``: a trained checkpoint's policy.
 
     Args:
-        path: A checkpoint written by ``oet train`` (``best.pt``) or :meth:`IHVINGAT.save`.
+        path: A checkpoint written by ``oet train`` (``best.pt``) or :meth:`IHVINGAT.save`;
+            None: the checkpoint shipped with the package (:func:`shipped_checkpoint`,
+            trained on the paper's 18-bead data set; its card: :func:`shipped_model_card`).
         shield: Wrap the policy in the Algorithm 1 shield
             (:class:`oet_agents.shield.ShieldedPolicy`) with ``expert`` as the repair.
         expert: The shield's expert.
         **expert_kwargs: Passed to the expert.
 
     Raises:
-        ValueError: without ``path``: no trained checkpoint ships with the package yet.
+        oet_agents.ihvin.model.CheckpointError: for a file that is not a loadable checkpoint
+            of this architecture (the message names the mismatch).
     """
-    if path is None:
-        raise ValueError(
-            "make_policy('ihvin-gat') needs path=CHECKPOINT: no trained checkpoint ships with "
-            "the package yet; train one with `oet dataset` and `oet train` (docs/ihvin_gat.md)"
-        )
-    policy = IHVINGATPolicy.load(path)
+    policy = IHVINGATPolicy.load(shipped_checkpoint() if path is None else path)
     if not shield:
         return policy
     from oet_agents.shield import ShieldedPolicy

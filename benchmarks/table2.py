@@ -1,0 +1,221 @@
+"""The paper's Table II: IHVIN-GAT trained on 18 beads, evaluated on 13, 15, ..., 25 beads.
+
+For every bead count ``n`` (split over the three types as evenly as possible) the policy
+plays ``--episodes`` held-out seeds (``--seed0 .. --seed0 + N - 1``; the data set's cases use
+63-bit seeds drawn from ``SeedSequence``, so these never coincide) of the default task on
+the chosen backend, with the CBS expert rolled out on the same seeds for PI and asked at
+every step of the policy's rollout for AR (``oet_agents.evaluate``). Each row is run twice:
+the raw policy, and the policy behind the Algorithm 1 shield (unsafe actions replaced by
+the expert's; the share of replaced actions is printed).
+
+    python benchmarks/table2.py [--model PATH] [--episodes 20] [--beads 13,15,...,25]
+        [--backend physics] [--workers 2] [--no-raw | --no-shield] [--json out.json]
+        [--plot docs/img/table2.png] [--models LABEL=PATH ...]
+
+``--models`` evaluates further checkpoints (the ablations of Fig. 7e-g: ``oet train --model
+'{"variant": "ihvin-gat-noweights"}'`` and ``hvin-gat-noweights``; with ``--beads 1`` the
+single-target ones of Fig. 7a-c) raw, next to ``--model``. The script also prints the
+policy's decision time: the median of ``policy.act`` per step in the 25-bead rows, and the
+model's forward pass on 25 and 100 synthetic beads with 1 and 2 torch threads. The
+evaluation runs one torch thread per process (``OMP_NUM_THREADS=1`` unless set).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+# One torch thread per process (set before torch loads; the spawned workers inherit it):
+# two workers with two threads each would fight over the two cores.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np
+from _common import machine_info, split_counts
+
+from oet_agents import evaluate
+from oet_agents.ihvin.policy import shipped_checkpoint
+
+PAPER = {  # Table II of the paper: AR, SR, PI in %
+    13: (97.2, 94.7, 1.08),
+    15: (95.9, 93.5, 1.23),
+    17: (94.2, 92.9, 1.47),
+    19: (92.7, 89.6, 1.73),
+    21: (90.1, 87.8, 2.01),
+    23: (87.1, 83.1, 2.43),
+    25: (84.3, 80.9, 2.96),
+}
+
+
+def _pct(x: float | None) -> str:
+    return "–" if x is None or np.isnan(x) else f"{100 * x:.1f}"
+
+
+def run_row(label: str, path: str, n: int, shield: bool, args: argparse.Namespace) -> dict:
+    """Evaluate one (model, bead count, shield) cell."""
+    config: dict[str, Any] = {"bead_counts": split_counts(n), "backend": args.backend}
+    policy = ("ihvin-gat", {"path": path, "shield": shield, "expert": args.expert})
+    seeds = list(range(args.seed0, args.seed0 + args.episodes))
+    t0 = time.perf_counter()
+    result = evaluate(
+        policy, config, seeds=seeds, expert=args.expert, workers=args.workers, progress=False
+    )
+    wall = time.perf_counter() - t0
+    s = result.summary
+    replaced = total = 0.0
+    for r in result.records:
+        if r.policy_stats:
+            replaced += r.policy_stats["actions_replaced"]
+            total += r.policy_stats["actions_total"]
+    return {
+        "model": label,
+        "beads": n,
+        "counts": split_counts(n),
+        "shield": shield,
+        "episodes": len(seeds),
+        "AR": s.accuracy_rate,
+        "SR": s.success_rate,
+        "PI": s.path_increase,
+        "escapes": int(sum(r.escapes for r in result.records)),
+        "collisions": int(sum(r.collisions for r in result.records)),
+        "expert_SR": float(np.mean([bool(r.expert_success) for r in result.records])),
+        "shield_rate": replaced / total if total else None,
+        "decision_median_ms": s.decision_time_median_ms,
+        "decision_p95_ms": s.decision_time_p95_ms,
+        "wall_s": wall,
+    }
+
+
+def forward_times(
+    path: str, counts: tuple[int, ...] = (25, 100), threads: int = 2, repeats: int = 15
+) -> dict:
+    """Best-of-``repeats`` forward time (ms) of the model on synthetic scenes."""
+    import torch
+
+    from oet_agents.ihvin import IHVINGAT
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    model = IHVINGAT.load(path).eval()
+    h, w = model.config.grid_shape
+    gen = torch.Generator().manual_seed(0)
+    out = {}
+    for n in counts:
+        inputs = {
+            "maps": (torch.rand(1, n, 3, h, w, generator=gen) > 0.8).float(),
+            "positions": torch.rand(1, n, 2, generator=gen) * h,
+            "types": torch.randint(0, model.config.n_types, (1, n), generator=gen),
+            "safe_distances": torch.full((model.config.n_types,) * 2, 3.0),
+        }
+        times = []
+        with torch.inference_mode():
+            for i in range(repeats + 3):
+                t = time.perf_counter()
+                model(**inputs)
+                if i >= 3:
+                    times.append(1000 * (time.perf_counter() - t))
+        out[n] = {"best_ms": min(times), "median_ms": float(np.median(times))}
+    torch.set_num_threads(before)
+    return out
+
+
+def plot(rows: list[dict], path: Path) -> None:
+    """SR, AR and PI against the bead count, one line per (model, shield)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
+    keys = sorted({(r["model"], r["shield"]) for r in rows})
+    for metric, ax, scale in zip(("AR", "SR", "PI"), axes, (100, 100, 100), strict=True):
+        beads = sorted(PAPER)
+        paper = [PAPER[b][("AR", "SR", "PI").index(metric)] for b in beads]
+        ax.plot(beads, paper, "k--", marker="o", label="paper (Table II)")
+        for model, shield in keys:
+            sel = [r for r in rows if r["model"] == model and r["shield"] == shield]
+            xs = [r["beads"] for r in sel]
+            ys = [np.nan if r[metric] is None else scale * r[metric] for r in sel]
+            ax.plot(xs, ys, marker="s", label=f"{model}{' + shield' if shield else ''}")
+        ax.set_xlabel("beads")
+        ax.set_ylabel(f"{metric} (%)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+
+
+def main() -> None:
+    """Run the table and print it."""
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--model", default=None, help="checkpoint (default: the shipped one)")
+    parser.add_argument("--episodes", type=int, default=20, help="seeds per row")
+    parser.add_argument("--seed0", type=int, default=10_000, help="first seed")
+    parser.add_argument("--beads", default="13,15,17,19,21,23,25")
+    parser.add_argument("--backend", default="physics", choices=["physics", "kinematic"])
+    parser.add_argument("--expert", default="cbs")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--no-raw", action="store_true", help="only the shielded rows")
+    parser.add_argument("--no-shield", action="store_true", help="only the raw rows")
+    parser.add_argument("--models", nargs="*", default=[], metavar="LABEL=PATH")
+    parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--plot", type=Path, default=None)
+    args = parser.parse_args()
+    path = args.model or str(shipped_checkpoint())
+    beads = [int(b) for b in args.beads.split(",") if b]
+    m = machine_info()
+    print(f"machine: {m['cpu']}, {m['nproc']} CPUs, Python {m['python']}, {m['date']}")
+    print(
+        f"model {path}; {args.backend} backend, default task, seeds {args.seed0}.."
+        f"{args.seed0 + args.episodes - 1}, expert {args.expert}, workers {args.workers}"
+    )
+    print(
+        f"{'model':22s} {'beads':>5s} {'shield':>6s} {'AR %':>6s} {'SR %':>6s} {'PI %':>6s} "
+        f"{'esc.':>4s} {'coll.':>5s} {'expert SR':>9s} {'repl. %':>7s} {'dec. ms':>7s} "
+        f"{'paper AR/SR/PI':>16s} {'wall s':>7s}"
+    )
+    cells = []
+    for n in beads:
+        if not args.no_raw:
+            cells.append(("ihvin-gat", path, n, False))
+        if not args.no_shield:
+            cells.append(("ihvin-gat", path, n, True))
+        for spec in args.models:
+            label, _, p = spec.partition("=")
+            cells.append((label, p, n, False))
+    rows = []
+    for label, p, n, shield in cells:
+        row = run_row(label, p, n, shield, args)
+        rows.append(row)
+        paper = "/".join(f"{v:g}" for v in PAPER[n]) if n in PAPER else "–"
+        rate = row["shield_rate"]
+        print(
+            f"{label:22s} {n:5d} {'yes' if shield else 'no':>6s} {_pct(row['AR']):>6s} "
+            f"{_pct(row['SR']):>6s} {_pct(row['PI']):>6s} {row['escapes']:4d} "
+            f"{row['collisions']:5d} {_pct(row['expert_SR']):>9s} "
+            f"{_pct(rate) if shield else '–':>7s} {row['decision_median_ms']:7.1f} "
+            f"{paper:>16s} {row['wall_s']:7.0f}",
+            flush=True,
+        )
+    timing = {th: forward_times(path, threads=th) for th in (1, 2)}
+    for th, per_n in timing.items():
+        for n, t in per_n.items():
+            print(f"forward pass, {n} synthetic beads, {th} thread(s): best {t['best_ms']:.1f} "
+                  f"ms, median {t['median_ms']:.1f} ms")  # fmt: skip
+    if args.json:
+        args.json.write_text(
+            json.dumps({"machine": m, "rows": rows, "forward_ms": timing}, indent=2)
+        )
+    if args.plot:
+        plot(rows, args.plot)
+        print(f"plot: {args.plot}")
+
+
+if __name__ == "__main__":
+    main()
