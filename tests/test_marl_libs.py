@@ -53,7 +53,6 @@ def test_torchrl_wrapper_masks_finished_agents_and_actions():
     env.close()
 
 
-@pytest.mark.slow
 def test_rllib_example_runs():
     reason = rllib_missing()
     if reason:
@@ -106,7 +105,6 @@ def test_tianshou_wrapper_reads_the_mask_and_drops_finished_beads():
     assert seen == {"ps10_0", "ps10_1", "ps20_0", "ps20_1"}
 
 
-@pytest.mark.slow
 def test_tianshou_example_runs():
     pytest.importorskip("tianshou", reason=TIANSHOU_REASON)
     example = load_example("tianshou_pettingzoo")
