@@ -50,6 +50,18 @@ from oet_gym.types import AgentID
 __all__ = ["ShieldedPolicy", "sealing_arrivals", "violations"]
 
 
+def _joint_move(
+    snapshot: TaskSnapshot, actions: Mapping[AgentID, int]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per bead: the action (0 for inactive or missing beads), the active mask, the end cell."""
+    act = np.zeros(snapshot.n_agents, dtype=np.int64)
+    for agent, a in actions.items():
+        act[snapshot.index(agent)] = int(a)
+    active = snapshot.status == ACTIVE
+    act[~active] = 0
+    return act, active, snapshot.cells + ACTION_DELTAS[act]
+
+
 def violations(
     snapshot: TaskSnapshot, actions: Mapping[AgentID, int], free: np.ndarray | None = None
 ) -> set[AgentID]:
@@ -64,14 +76,8 @@ def violations(
         from oet_agents.mapf import MAPFProblem
 
         free = _free_by_type(snapshot, MAPFProblem)
-    n = snapshot.n_agents
     h, w = snapshot.grid_shape
-    act = np.zeros(n, dtype=np.int64)
-    for agent, a in actions.items():
-        act[snapshot.index(agent)] = int(a)
-    active = snapshot.status == ACTIVE
-    act[~active] = 0
-    end = snapshot.cells + ACTION_DELTAS[act]
+    act, active, end = _joint_move(snapshot, actions)
     bad: set[int] = set()
     for i in np.flatnonzero(active & (act != 0)).tolist():
         r, c = int(end[i, 0]), int(end[i, 1])
@@ -106,13 +112,8 @@ def sealing_arrivals(
 
     from oet_agents.mapf import MAPFProblem
 
-    n = snapshot.n_agents
     h, w = snapshot.grid_shape
-    act = np.zeros(n, dtype=np.int64)
-    for agent, a in actions.items():
-        act[snapshot.index(agent)] = int(a)
-    active = snapshot.status == ACTIVE
-    end = np.where(active[:, None], snapshot.cells + ACTION_DELTAS[act], snapshot.cells)
+    _, active, end = _joint_move(snapshot, actions)
     arriving = active & np.all(end == snapshot.goals, axis=1)
     if not arriving.any() or arriving.sum() == active.sum():
         return set()
