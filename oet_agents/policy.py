@@ -35,6 +35,20 @@ class Policy(Protocol):
         ...
 
 
+def snapshot_of(infos: Mapping[AgentID, Mapping[str, Any]], agent: AgentID) -> TaskSnapshot:
+    """The step's :class:`TaskSnapshot` from ``infos[agent]``.
+
+    Raises:
+        ValueError: if the infos carry no snapshot.
+    """
+    try:
+        return infos[agent]["snapshot"]  # type: ignore[no-any-return]
+    except (KeyError, TypeError):
+        raise ValueError(
+            "infos[agent]['snapshot'] is missing: pass the infos returned by the env"
+        ) from None
+
+
 class BasePolicy(ABC):
     """Plumbing shared by the policies: seeding, snapshot extraction, output checking.
 
@@ -61,12 +75,7 @@ class BasePolicy(ABC):
         agents = list(observations)
         if not agents:
             return {}
-        try:
-            snapshot = infos[agents[0]]["snapshot"]
-        except (KeyError, TypeError):
-            raise ValueError(
-                "infos[agent]['snapshot'] is missing: pass the infos returned by the env"
-            ) from None
+        snapshot = snapshot_of(infos, agents[0])
         masks = {
             a: np.asarray(infos[a].get("action_mask", observations[a]["action_mask"]))
             for a in agents

@@ -19,6 +19,7 @@ import torch
 
 from oet_agents.ihvin.inputs import inputs_from_env
 from oet_agents.ihvin.model import IHVINGAT
+from oet_agents.policy import snapshot_of
 from oet_gym.types import AgentID
 
 __all__ = ["IHVINGATPolicy", "make_ihvin_gat", "shipped_checkpoint", "shipped_model_card"]
@@ -75,11 +76,7 @@ class IHVINGATPolicy:
         agents = list(observations)
         if not agents:
             return {}
-        snapshot = infos.get(agents[0], {}).get("snapshot")
-        if snapshot is None:
-            raise ValueError(
-                "infos[agent]['snapshot'] is missing: pass the infos returned by the env"
-            )
+        snapshot = snapshot_of(infos, agents[0])
         active = [a for a in agents if int(snapshot.status[snapshot.index(a)]) == _ACTIVE]
         actions: dict[AgentID, int] = {a: 0 for a in agents}
         if not active:
