@@ -458,23 +458,30 @@ def _train(args: argparse.Namespace) -> int:
         parser.error(f"argument --model: not a JSON object ({exc})")
     if not isinstance(model, dict):
         parser.error("argument --model: not a JSON object")
-    config = TrainConfig(
-        data=args.data,
-        out=args.out,
-        epochs=args.epochs,
-        batch_size=args.batch_size,
-        lr=args.lr,
-        seed=args.seed,
-        augment=not args.no_augment,
-        val_cases=args.val_cases,
-        dagger_rounds=args.dagger_rounds,
-        dagger_cases=args.dagger_cases,
-        max_scenes=args.max_scenes,
-        epoch_scenes=args.epoch_scenes,
-        val_scenes=args.val_scenes,
-        model=model,
-        progress=not args.quiet,
-    )
+    try:
+        config = TrainConfig(
+            data=args.data,
+            out=args.out,
+            epochs=args.epochs,
+            batch_size=args.batch_size,
+            lr=args.lr,
+            seed=args.seed,
+            augment=not args.no_augment,
+            val_cases=args.val_cases,
+            dagger_rounds=args.dagger_rounds,
+            dagger_cases=args.dagger_cases,
+            expert=args.expert,
+            max_scenes=args.max_scenes,
+            epoch_scenes=args.epoch_scenes,
+            val_scenes=args.val_scenes,
+            model=model,
+            init=args.init,
+            lr_schedule=args.lr_schedule,
+            lr_min=args.lr_min,
+            progress=not args.quiet,
+        )
+    except TrainError as exc:
+        parser.error(str(exc))
     try:
         result = train(config, resume=args.resume)
     except (TrainError, ValueError) as exc:
@@ -536,6 +543,28 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         default=None,
         metavar="JSON",
         help="IHVINGATConfig fields as a JSON object, e.g. '{\"node_dim\": 64}'",
+    )
+    tr.add_argument(
+        "--expert",
+        default="ecbs",
+        metavar="NAME",
+        help="expert that relabels DAgger states (make_policy name, default: ecbs)",
+    )
+    tr.add_argument(
+        "--init",
+        default=None,
+        metavar="PT",
+        help="start from this model file (a best.pt or shipped checkpoint) instead of a "
+        "fresh initialisation",
+    )
+    tr.add_argument(
+        "--lr-schedule",
+        choices=("constant", "cosine"),
+        default="constant",
+        help="learning rate schedule (default: constant; cosine decays to --lr-min)",
+    )
+    tr.add_argument(
+        "--lr-min", type=float, default=0.0, help="final learning rate of the cosine schedule"
     )
     tr.add_argument("--resume", action="store_true", help="continue from --out/last.pt")
     tr.add_argument("--quiet", action="store_true", help="no progress bars")

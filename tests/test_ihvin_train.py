@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import shutil
 from pathlib import Path
 
@@ -219,3 +220,40 @@ def test_epoch_scenes_draws_that_many_scenes_per_epoch(data: Path, tmp_path: Pat
     assert [r["scenes_seen"] for r in result.history] == [20, 20]
     assert all(np.isfinite(r["val_loss"]) for r in result.history)
     assert all(r["scenes"] == n > 20 for r in result.history)
+
+
+def test_cosine_schedule_decays_to_lr_min_and_bad_schedules_are_named(tmp_path: Path) -> None:
+    from oet_agents.ihvin.train import learning_rate
+
+    cfg = TrainConfig(data="d", out="o", lr=1e-2, lr_schedule="cosine", lr_min=1e-4)
+    assert learning_rate(cfg, 0.0) == pytest.approx(1e-2)
+    assert learning_rate(cfg, 0.5) == pytest.approx((1e-2 + 1e-4) / 2)
+    assert learning_rate(cfg, 1.0) == pytest.approx(1e-4)
+    lrs = [learning_rate(cfg, p / 10) for p in range(11)]
+    assert all(a > b for a, b in itertools.pairwise(lrs))
+    assert learning_rate(TrainConfig(data="d", out="o", lr=3e-3), 0.7) == 3e-3
+    with pytest.raises(TrainError, match="lr_schedule 'step'"):
+        TrainConfig(data="d", out="o", lr_schedule="step")
+    with pytest.raises(TrainError, match="lr_min"):
+        TrainConfig(data="d", out="o", lr=1e-3, lr_min=1e-2)
+
+
+def test_init_starts_from_a_saved_model_and_rejects_another_architecture(
+    data: Path, tmp_path: Path
+) -> None:
+    first = train(_config(data, tmp_path / "a", epochs=1, val_cases=0))
+    # A step with a negligible learning rate: the model is the init file's.
+    again = train(_config(data, tmp_path / "b", epochs=1, val_cases=0, max_scenes=1,
+                          init=str(tmp_path / "a" / "best.pt"), lr=1e-12))  # fmt: skip
+    sa, sb = first.model.state_dict(), again.model.state_dict()
+    assert all(torch.allclose(sa[k], sb[k], atol=1e-6) for k in sa)
+    fresh = train(_config(data, tmp_path / "c", epochs=1, val_cases=0, max_scenes=1,
+                          seed=5, lr=1e-12))  # fmt: skip
+    assert not _same_weights(first.model, fresh.model)
+    # A finer cosine run records its decaying learning rate per epoch.
+    sched = train(_config(data, tmp_path / "d", epochs=2, val_cases=0, lr=1e-2,
+                          lr_schedule="cosine", lr_min=1e-3))  # fmt: skip
+    assert sched.history[0]["lr_end"] > sched.history[1]["lr_end"] >= 1e-3
+    other = dict(SMALL, node_dim=SMALL["node_dim"] * 2)
+    with pytest.raises(TrainError, match="node_dim"):
+        train(_config(data, tmp_path / "e", model=other, init=str(tmp_path / "a" / "best.pt")))

@@ -63,6 +63,7 @@ __all__ = [
     "train",
 ]
 
+LR_SCHEDULES = ("constant", "cosine")
 IGNORE = -100  # label of padding beads (ignored by the cross-entropy)
 _DAGGER_STREAM = 3  # SeedSequence([seed, 3, round, i]): never a data set split (0, 1, 2)
 
@@ -97,6 +98,13 @@ class TrainConfig:
             (None: all of them).
         model: Fields of :class:`IHVINGATConfig` (``grid_shape`` and ``n_types`` are taken
             from the data set when not given).
+        init: Start from the weights of this :meth:`IHVINGAT.save` file (``best.pt`` of an
+            earlier run, or a shipped checkpoint) instead of a fresh initialisation; its
+            architecture must match ``model`` and the data set (the error names the field
+            that differs). Fine-tuning and continuing a stopped run with a new schedule.
+        lr_schedule: ``"constant"`` (``lr`` throughout) or ``"cosine"`` (``lr`` decays along
+            a half cosine to ``lr_min`` over the ``epochs`` epochs, updated every batch).
+        lr_min: The final learning rate of the cosine schedule.
         progress: Show tqdm progress bars.
     """
 
@@ -115,7 +123,20 @@ class TrainConfig:
     epoch_scenes: int | None = None
     val_scenes: int | None = None
     model: dict[str, Any] = field(default_factory=dict)
+    init: str | None = None
+    lr_schedule: str = "constant"
+    lr_min: float = 0.0
     progress: bool = True
+
+    def __post_init__(self) -> None:
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise TrainError(
+                f"lr_schedule {self.lr_schedule!r}: expected one of {', '.join(LR_SCHEDULES)}"
+            )
+        if not (self.lr > 0 and math.isfinite(self.lr)):
+            raise TrainError(f"lr {self.lr!r}: expected a finite number > 0")
+        if not (0 <= self.lr_min <= self.lr):
+            raise TrainError(f"lr_min {self.lr_min!r}: expected 0 <= lr_min <= lr ({self.lr})")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly dict (stored in the checkpoint)."""
@@ -361,6 +382,14 @@ def _batches(
         yield order[lo : lo + batch_size]
 
 
+def learning_rate(config: TrainConfig, progress: float) -> float:
+    """The learning rate at ``progress`` in [0, 1] of the run (epochs done / ``epochs``)."""
+    if config.lr_schedule == "constant":
+        return config.lr
+    p = min(max(progress, 0.0), 1.0)
+    return config.lr_min + 0.5 * (config.lr - config.lr_min) * (1.0 + math.cos(math.pi * p))
+
+
 # ---------------------------------------------------------------------- the loop
 def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
     """Train (or, with ``resume``, continue from ``out/last.pt``) and return the model.
@@ -394,6 +423,11 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
     # Model and optimiser, initialised from the seed.
     torch.manual_seed(config.seed)
     model = IHVINGAT(IHVINGATConfig(**model_kwargs))
+    if config.init is not None:
+        try:
+            model = IHVINGAT.load(config.init, config=model.config)
+        except (OSError, ValueError) as err:
+            raise TrainError(f"--init {config.init}: {err}") from err
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     history: list[dict[str, Any]] = []
     best: dict[str, Any] | None = None
@@ -403,7 +437,9 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
     if resume and last.exists():
         state = torch.load(last, map_location="cpu", weights_only=False)
         free = ("epochs", "progress")  # may change between a run and its resumption
-        saved = {k: v for k, v in state["config"].items() if k not in free}
+        # Fields added since the checkpoint was written count with their defaults.
+        defaults = TrainConfig(data=config.data, out=config.out).to_dict()
+        saved = {k: v for k, v in {**defaults, **state["config"]}.items() if k not in free}
         if saved != {k: v for k, v in config.to_dict().items() if k not in free}:
             raise TrainError(
                 f"{last}: checkpoint of another training configuration ({saved}); "
@@ -428,7 +464,9 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
             disable=not config.progress,
             leave=False,
         )
-        for idx in bar:
+        for b, idx in enumerate(bar):
+            for group in optimizer.param_groups:
+                group["lr"] = learning_rate(config, (epoch + b / len(bar)) / config.epochs)
             gs = rng.integers(perms, size=len(idx))
             batch = [augment_scene(scenes[i], int(g)) for i, g in zip(idx, gs, strict=True)]
             loss, n = batch_loss(model, batch)
@@ -449,6 +487,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
             "val_success": sr,
             "scenes": len(scenes),
             "scenes_seen": min(len(scenes), config.epoch_scenes or len(scenes)),
+            "lr_end": optimizer.param_groups[0]["lr"],
         }
 
         # DAgger: roll the policy out, let the expert relabel, keep the scenes.
