@@ -25,16 +25,19 @@ expert for the rest of the episode (its actions are the expert's, checked like t
 ``stats()["beads_handed_over"]`` counts them. ``patience=None`` switches this off.
 
 A bead that arrives becomes a fixed obstacle (its footprint) for the rest of the episode,
-so an arrival can wall another bead off from every free goal of its type, a dead end no
-policy can leave. Before the move the shield therefore checks that each active bead that
-could reach a free goal of its type (8-connected, on the cells its type may occupy) still
-can once this step's arrivals are in place; if an arrival would cut one off, the arriving
-beads and the beads cut off are handed to the expert, whose joint plan orders them.
+so an arrival can wall off a bead, or a goal that a bead still to come needs, for good.
+Before the move the shield therefore checks that the beads of each type can still all
+reach distinct free goals of their type (:func:`sealing_arrivals`: no 8-connected
+component of the cells the type may occupy holds more of its beads than of its free
+goals) once this step's arrivals are in place; if an arrival breaks that, the arriving
+beads and the beads left short are handed to the expert, whose joint plan orders them.
+The check runs on the repaired move (a repair can itself bring a bead onto its goal).
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections import Counter
 from collections.abc import Mapping
 from typing import Any
 
@@ -103,11 +106,23 @@ def sealing_arrivals(
 ) -> set[AgentID]:
     """Arrivals of this move that would wall an active bead off from all its free goals.
 
-    Returns the arriving beads and the beads they cut off (empty if none): a bead counts
-    as cut off if a free goal of its type is reachable now (8-connected, on the cells its
-    type may occupy) and none is once the beads that end this move on their goals have
-    become fixed obstacles.
+    Returns the arriving beads and the beads they cut off (empty if none). Reachability is
+    8-connected on the cells a type may occupy (the move graph of the planners'
+    :class:`GridGraph`); the beads of a type can all still reach distinct free goals of
+    their type exactly when no connected component holds more of them than of those goals.
+    A move seals if that holds now and fails once the beads that end the move on their
+    goals have become fixed obstacles (the others at the cells the move leaves them on);
+    the beads cut off are those in the components left short of goals. This also catches
+    an arrival that walls off a *goal* (from every bead still to come), not only a bead.
     """
+    arriving, cut = _sealing(snapshot, actions, free)
+    return arriving | cut if cut else set()
+
+
+def _sealing(
+    snapshot: TaskSnapshot, actions: Mapping[AgentID, int], free: np.ndarray | None = None
+) -> tuple[set[AgentID], set[AgentID]]:
+    """:func:`sealing_arrivals` split into (the arriving beads, the beads they cut off)."""
     from scipy.ndimage import label
 
     from oet_agents.mapf import MAPFProblem
@@ -116,7 +131,7 @@ def sealing_arrivals(
     _, active, end = _joint_move(snapshot, actions)
     arriving = active & np.all(end == snapshot.goals, axis=1)
     if not arriving.any() or arriving.sum() == active.sum():
-        return set()
+        return set(), set()
     if free is None:
         free = _free_by_type(snapshot, MAPFProblem)
     status = snapshot.status.copy()
@@ -128,22 +143,42 @@ def sealing_arrivals(
     cut: set[int] = set()
     for t in np.unique(snapshot.agent_types[active & ~arriving]).tolist():
         goals = [(int(r), int(c)) for r, c in snapshot.free_goals[t]]
+        of_t = active & (snapshot.agent_types == t)
         before_lab, _ = label(free[t], structure=eight)
         after_lab, _ = label(after[t], structure=eight)
-        for i in np.flatnonzero(active & ~arriving & (snapshot.agent_types == t)).tolist():
-            r, c = (int(x) for x in snapshot.cells[i])
-            if not (0 <= r < h and 0 <= c < w) or before_lab[r, c] == 0:
-                continue
-            reach_now = any(before_lab[g] == before_lab[r, c] for g in goals)
-            if not reach_now:
-                continue
-            if after_lab[r, c] == 0:
-                continue  # its own cell is covered: the conflict check deals with that
-            if not any(after_lab[g] == after_lab[r, c] for g in goals if g not in taken):
+        if _short_components(before_lab, snapshot.cells[of_t], goals):
+            continue  # already short of goals somewhere: not this move's doing
+        stay = np.flatnonzero(of_t & ~arriving)
+        left = [g for g in goals if g not in taken]
+        short = _short_components(after_lab, end[stay], left)
+        for i in stay.tolist():
+            r, c = (int(x) for x in end[i])
+            if 0 <= r < h and 0 <= c < w and int(after_lab[r, c]) in short:
                 cut.add(i)
-    if not cut:
-        return set()
-    return {snapshot.agent_ids[i] for i in (*np.flatnonzero(arriving).tolist(), *cut)}
+    ids = snapshot.agent_ids
+    return {ids[i] for i in np.flatnonzero(arriving).tolist()}, {ids[i] for i in cut}
+
+
+def _short_components(lab: np.ndarray, cells: Any, goals: Any) -> set[int]:
+    """Labels of the components of ``lab`` that hold more of ``cells`` than of ``goals``.
+
+    Every bead of a type needs a free goal of its type in its own connected component
+    (beads and goals of one component can be matched in any order), so a component with
+    more beads than goals leaves one of them without a goal. Cells off the grid or on a
+    blocked cell (label 0) do not count.
+    """
+    h, w = lab.shape
+
+    def labels(points: Any) -> Counter[int]:
+        out: Counter[int] = Counter()
+        for r, c in points:
+            r, c = int(r), int(c)
+            if 0 <= r < h and 0 <= c < w and lab[r, c] > 0:
+                out[int(lab[r, c])] += 1
+        return out
+
+    beads, have = labels(cells), labels(goals)
+    return {k for k, n in beads.items() if n > have[k]}
 
 
 def _free_by_type(snapshot: TaskSnapshot, problem_cls: Any) -> np.ndarray:
@@ -233,7 +268,15 @@ class ShieldedPolicy:
     def act(
         self, observations: Mapping[AgentID, Any], infos: Mapping[AgentID, Mapping[str, Any]]
     ) -> dict[AgentID, int]:
-        """The wrapped policy's actions, repaired where they break a constraint."""
+        """The wrapped policy's actions, repaired where they break a constraint.
+
+        In order: the beads handed over (stalled, or part of a sealing arrival) take the
+        expert's actions; the joint move is repaired (:meth:`_repair`); then the arrivals
+        of the *repaired* move are checked (:func:`sealing_arrivals`: a repair can itself
+        bring a bead onto its goal), the beads of a sealing arrival are handed over and the
+        move is rebuilt, up to :attr:`handover_rounds` times. If the sealing move is the
+        expert's own, its arriving beads wait this step, when that is violation-free.
+        """
         proposed = {a: int(v) for a, v in self.policy.act(observations, infos).items()}
         if not proposed:
             return proposed
@@ -244,29 +287,62 @@ class ShieldedPolicy:
         self.steps += 1
         self.actions_total += len(proposed)
         self._watch(snapshot, list(proposed))
-        self.handed_over.update(sealing_arrivals(snapshot, proposed, free))
-        handed = [a for a in proposed if a in self.handed_over]
-        expert: dict[AgentID, int] | None = None
-        if handed:
-            expert = {a: int(v) for a, v in self.expert.act(observations, infos).items()}
-            proposed_by_policy = proposed
-            proposed = {a: (expert.get(a, 0) if a in self.handed_over else v)
-                        for a, v in proposed.items()}  # fmt: skip
-            self.actions_replaced += sum(proposed[a] != proposed_by_policy[a] for a in handed)
-        bad = violations(snapshot, proposed, free)
-        if not bad:
-            return proposed
-        self.steps_shielded += 1
-        if expert is None:
-            expert = {a: int(v) for a, v in self.expert.act(observations, infos).items()}
-        mixed = {a: (expert.get(a, 0) if a in bad else v) for a, v in proposed.items()}
-        out = mixed
-        if violations(snapshot, mixed, free):
-            out = {a: expert.get(a, 0) for a in proposed}
-            if violations(snapshot, out, free):
-                out = {a: (0 if a in bad else v) for a, v in proposed.items()}
-        self.actions_replaced += sum(out[a] != proposed[a] for a in proposed)
+        cache: dict[AgentID, int] = {}
+
+        def expert() -> dict[AgentID, int]:
+            if not cache:
+                cache.update({a: int(v) for a, v in self.expert.act(observations, infos).items()})
+            return cache
+
+        def rebuilt() -> dict[AgentID, int]:
+            out = dict(proposed)
+            if any(a in self.handed_over for a in proposed):
+                out = {a: (expert().get(a, 0) if a in self.handed_over else v)
+                       for a, v in proposed.items()}  # fmt: skip
+            return self._repair(snapshot, out, free, expert)
+
+        out = rebuilt()
+        for _ in range(self.handover_rounds):
+            arriving, cut = _sealing(snapshot, out, free)
+            if not cut:
+                break
+            new = (arriving | cut) - self.handed_over
+            self.handed_over |= arriving | cut
+            if new:
+                out = rebuilt()
+                continue
+            # Already the expert's moves: hold the arrivals back one step if that is safe.
+            held = {a: (0 if a in arriving else v) for a, v in out.items()}
+            if not violations(snapshot, held, free):
+                out = held
+            break
+        changed = sum(out[a] != proposed[a] for a in proposed)
+        self.actions_replaced += changed
+        self.steps_shielded += changed > 0
         return out
+
+    #: How often one step may hand the beads of a sealing arrival over and rebuild.
+    handover_rounds = 3
+
+    @staticmethod
+    def _repair(
+        snapshot: TaskSnapshot,
+        actions: dict[AgentID, int],
+        free: np.ndarray,
+        expert: Any,
+    ) -> dict[AgentID, int]:
+        """The joint move with its violations repaired (module doc: mixed, all-expert, stop)."""
+        bad = violations(snapshot, actions, free)
+        if not bad:
+            return actions
+        ex = expert()
+        mixed = {a: (ex.get(a, 0) if a in bad else v) for a, v in actions.items()}
+        if not violations(snapshot, mixed, free):
+            return mixed
+        everyone = {a: ex.get(a, 0) for a in actions}
+        if not violations(snapshot, everyone, free):
+            return everyone
+        return {a: (0 if a in bad else v) for a, v in actions.items()}
 
 
 register_policy("shielded", ShieldedPolicy)

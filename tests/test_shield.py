@@ -153,3 +153,49 @@ def test_an_arrival_that_walls_off_another_bead_is_handed_to_the_expert():
     shielded = ShieldedPolicy(Left(), expert="cbs", patience=None)
     m = run_episode(oet_gym.parallel_env(**cfg), shielded, seed=0)
     assert m.success and shielded.stats()["beads_handed_over"] == 2
+
+
+def test_an_arrival_that_walls_off_a_goal_another_bead_needs_is_caught():
+    from oet_agents.shield import sealing_arrivals
+    from oet_gym.actions import Action
+
+    # Three ps10 beads on the right of a wall (column 6, one gap at row 8). Goals: the
+    # gap, one cell behind the wall, one on the right. Once the gap's bead arrives, both
+    # beads still to come can reach a free goal (the right one): a per-bead check passes,
+    # but only one of them can have it; the goal behind the wall is lost.
+    def um(rc):
+        return (rc[1] * 10 + 5.0, rc[0] * 10 + 5.0)
+
+    cfg = dict(
+        SMALL,
+        bead_counts=(3, 0, 0),
+        obstacle_cells=tuple((r, 6) for r in range(16) if r != 8),
+        starts_um=(um((8, 7)), um((3, 12)), um((13, 12))),
+        goals_um=(um((8, 6)), um((8, 2)), um((12, 12))),
+    )
+    import dataclasses
+
+    snap = _snapshot(oet_gym.parallel_env(**cfg), 0)
+    # Fix the assignment (the env's may differ): bead i -> goal i.
+    order = [snap.agent_ids.index(a) for a in snap.agent_ids]
+    cells = [tuple(int(x) for x in snap.cells[i]) for i in order]
+    goals = {(8, 7): (8, 6), (3, 12): (8, 2), (13, 12): (12, 12)}
+    snap = dataclasses.replace(snap, goals=np.array([goals[c] for c in cells]))
+    gap = snap.agent_ids[cells.index((8, 7))]
+    others = set(snap.agent_ids) - {gap}
+    arrive = {a: (int(Action.LEFT) if a == gap else 0) for a in snap.agent_ids}
+    sealed = sealing_arrivals(snap, arrive)
+    assert gap in sealed and sealed & others
+    assert sealing_arrivals(snap, {a: 0 for a in snap.agent_ids}) == set()
+
+    class Left:
+        def reset(self, seed=None):
+            pass
+
+        def act(self, observations, infos):
+            return {agent: int(Action.LEFT) for agent in observations}
+
+    # Left is legal for ever on the right side, so the watchdog has to hand that bead over.
+    shielded = ShieldedPolicy(Left(), expert="cbs", patience=5)
+    m = run_episode(oet_gym.parallel_env(**cfg), shielded, seed=0)
+    assert m.success and m.escapes == m.collisions == 0
