@@ -92,32 +92,43 @@ def run_row(label: str, path: str, n: int, shield: bool, args: argparse.Namespac
 def forward_times(
     path: str, counts: tuple[int, ...] = (25, 100), threads: int = 2, repeats: int = 15
 ) -> dict:
-    """Best-of-``repeats`` forward time (ms) of the model on synthetic scenes."""
+    """Forward time (ms, best and median of ``repeats``) on synthetic scenes, per bead count.
+
+    Two copies of the model run alternately, call by call, so both see the same machine
+    load: ``"eager"`` (plain PyTorch) and ``"jit"`` (the per-bead branches traced and
+    frozen, :meth:`IHVINGAT.compile_for_inference`, what :class:`IHVINGATPolicy` runs).
+    """
     import torch
 
     from oet_agents.ihvin import IHVINGAT
 
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
-    model = IHVINGAT.load(path).eval()
-    h, w = model.config.grid_shape
+    eager = IHVINGAT.load(path).eval()
+    jit = IHVINGAT.load(path)
+    jit.compile_for_inference()
+    h, w = eager.config.grid_shape
     gen = torch.Generator().manual_seed(0)
-    out = {}
+    out: dict = {}
     for n in counts:
         inputs = {
             "maps": (torch.rand(1, n, 3, h, w, generator=gen) > 0.8).float(),
             "positions": torch.rand(1, n, 2, generator=gen) * h,
-            "types": torch.randint(0, model.config.n_types, (1, n), generator=gen),
-            "safe_distances": torch.full((model.config.n_types,) * 2, 3.0),
+            "types": torch.randint(0, eager.config.n_types, (1, n), generator=gen),
+            "safe_distances": torch.full((eager.config.n_types,) * 2, 3.0),
         }
-        times = []
+        times: dict[str, list[float]] = {"eager": [], "jit": []}
         with torch.inference_mode():
             for i in range(repeats + 3):
-                t = time.perf_counter()
-                model(**inputs)
-                if i >= 3:
-                    times.append(1000 * (time.perf_counter() - t))
-        out[n] = {"best_ms": min(times), "median_ms": float(np.median(times))}
+                for name, model in (("eager", eager), ("jit", jit)):
+                    t = time.perf_counter()
+                    model(**inputs)
+                    if i >= 3:
+                        times[name].append(1000 * (time.perf_counter() - t))
+        out[n] = {
+            name: {"best_ms": min(ts), "median_ms": float(np.median(ts))}
+            for name, ts in times.items()
+        }
     torch.set_num_threads(before)
     return out
 
@@ -166,6 +177,7 @@ def main() -> None:
     parser.add_argument("--models", nargs="*", default=[], metavar="LABEL=PATH")
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--plot", type=Path, default=None)
+    parser.add_argument("--timing-only", action="store_true", help="only the forward times")
     args = parser.parse_args()
     path = args.model or str(shipped_checkpoint())
     beads = [int(b) for b in args.beads.split(",") if b]
@@ -190,7 +202,7 @@ def main() -> None:
             label, _, p = spec.partition("=")
             cells.append((label, p, n, False))
     rows = []
-    for label, p, n, shield in cells:
+    for label, p, n, shield in [] if args.timing_only else cells:
         row = run_row(label, p, n, shield, args)
         rows.append(row)
         paper = "/".join(f"{v:g}" for v in PAPER[n]) if n in PAPER else "–"
@@ -205,9 +217,10 @@ def main() -> None:
         )
     timing = {th: forward_times(path, threads=th) for th in (1, 2)}
     for th, per_n in timing.items():
-        for n, t in per_n.items():
-            print(f"forward pass, {n} synthetic beads, {th} thread(s): best {t['best_ms']:.1f} "
-                  f"ms, median {t['median_ms']:.1f} ms")  # fmt: skip
+        for n, by_mode in per_n.items():
+            print(f"forward pass, {n} synthetic beads, {th} thread(s): " + ", ".join(
+                f"{mode} best {t['best_ms']:.1f} ms, median {t['median_ms']:.1f} ms"
+                for mode, t in by_mode.items()))  # fmt: skip
     if args.json:
         args.json.write_text(
             json.dumps({"machine": m, "rows": rows, "forward_ms": timing}, indent=2)

@@ -341,3 +341,27 @@ def test_tiny_overfit_lowers_the_loss():
         opt.step()
         losses.append(loss.item())
     assert losses[-1] < 0.85 * losses[0], losses[::10]
+
+
+@pytest.mark.parametrize("variant", ["ihvin-gat", "vin", "ihvin"])
+def test_compiled_branches_give_the_eager_outputs_for_any_bead_count(variant):
+    import pickle
+
+    model = make_model(variant, seed=4)
+    eager = make_model(variant, seed=4)
+    if not model.compile_for_inference(example_beads=3):
+        pytest.skip("TorchScript unavailable in this PyTorch")
+    assert model._inference is not None
+    with torch.no_grad():
+        for b, n in [(1, 1), (2, 7), (1, 40)]:
+            inp = scene(b, n, seed=n)
+            torch.testing.assert_close(model(**inp), eager(**inp), rtol=1e-5, atol=1e-5)
+    # Not used with autograd, dropped by train() and by new weights, not pickled.
+    out = model(**scene(1, 3))
+    assert out.requires_grad
+    assert pickle.loads(pickle.dumps(model))._inference is None
+    model.train()
+    assert model._inference is None
+    model.compile_for_inference()
+    model.load_state_dict(make_model(variant, seed=5).state_dict())
+    assert model._inference is None

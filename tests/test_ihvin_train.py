@@ -187,6 +187,7 @@ def test_policy_save_load_gives_identical_actions(tmp_path: Path) -> None:
     model = IHVINGAT(IHVINGATConfig(grid_shape=(16, 16), **SMALL))
     model.save(tmp_path / "m.pt")
     first, second = IHVINGATPolicy(model), IHVINGATPolicy.load(tmp_path / "m.pt")
+    eager = IHVINGATPolicy(IHVINGATPolicy.load(tmp_path / "m.pt").model, jit=False)
     env = oet_gym.parallel_env(
         {"bead_counts": (2, 1, 1), "backend": "kinematic", "grid_shape": (16, 16), "max_steps": 15}
     )
@@ -194,6 +195,7 @@ def test_policy_save_load_gives_identical_actions(tmp_path: Path) -> None:
 
     def check(observations: dict, infos: dict, actions: dict[str, int]) -> None:
         assert second.act(observations, infos) == actions
+        assert eager.act(observations, infos) == actions
         for agent, action in actions.items():
             assert infos[agent]["action_mask"][action] == 1
         seen.append(actions)
@@ -201,6 +203,8 @@ def test_policy_save_load_gives_identical_actions(tmp_path: Path) -> None:
     run_episode(env, first, seed=3, on_decision=check)
     env.close()
     assert seen
+    assert second.jit and second.model._inference is not None  # the compiled path ran
+    assert eager.model._inference is None
 
 
 def test_scenes_are_kept_bit_packed_and_unpack_exactly(data: Path) -> None:

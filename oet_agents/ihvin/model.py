@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -286,21 +287,76 @@ class IHVINGAT(nn.Module):
             weights = adj.to(positions.dtype)
         return adj, weights
 
+    # ------------------------------------------------------------------ inference
+    def compile_for_inference(self, example_beads: int = 4) -> bool:
+        """Trace and freeze the per-bead branches for faster inference (same outputs).
+
+        The HVIN and ResNet branches run as ``torch.jit.trace`` graphs, frozen and passed
+        through ``torch.jit.optimize_for_inference``: the 24 value-iteration steps lose
+        their Python overhead and the convolutions keep oneDNN's layout between them.
+        They are used only in eval mode without autograd (``torch.no_grad`` or
+        ``inference_mode``); :meth:`train` and :meth:`load_state_dict` drop them, so they
+        never run stale weights. Returns False (and stays eager) if tracing fails on this
+        platform (or a PyTorch without TorchScript).
+        """
+        self.eval()
+        h, w = self.config.grid_shape
+        example = torch.zeros(example_beads, 3, h, w, device=self.pair_index.device)
+        try:
+            with torch.no_grad(), warnings.catch_warnings():
+                # TorchScript is deprecated in favour of torch.compile, which needs a C++
+                # toolchain and tens of seconds per shape on CPU; tracing takes about one.
+                warnings.simplefilter("ignore", DeprecationWarning)
+                warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                frozen: list[Any] = []
+                for branch in (self.hvin, self.resnet):
+                    if branch is None:
+                        frozen.append(None)
+                        continue
+                    traced = torch.jit.freeze(torch.jit.trace(branch, example))
+                    frozen.append(torch.jit.optimize_for_inference(traced))
+        except (RuntimeError, AttributeError, torch.jit.Error):  # no TorchScript here
+            self._inference = None
+            return False
+        self._inference = (frozen[0], frozen[1])
+        return True
+
+    _inference: tuple[Any, Any] | None = None
+
+    def train(self, mode: bool = True) -> IHVINGAT:
+        """As :meth:`nn.Module.train`; ``mode=True`` also drops the inference graphs."""
+        if mode:
+            self._inference = None
+        return super().train(mode)
+
+    def load_state_dict(self, *args: Any, **kwargs: Any) -> Any:
+        """As :meth:`nn.Module.load_state_dict`; also drops the inference graphs."""
+        self._inference = None
+        return super().load_state_dict(*args, **kwargs)
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The traced graphs do not pickle; a copy (e.g. in a worker process) recompiles.
+        state = dict(super().__getstate__())
+        state.pop("_inference", None)
+        return state
+
     def node_features(self, maps: Tensor) -> Tensor:
         """Per-bead features of ``maps (M, 3, H, W)``.
 
         ``(M, node_dim)`` for the graph variants, ``(M, 9)`` logits for the single-target ones.
         """
         c = self.config
-        q = self.hvin(maps)
+        fast = self._inference is not None and not self.training and not torch.is_grad_enabled()
+        hvin, resnet = self._inference if fast and self._inference else (self.hvin, self.resnet)
+        q = hvin(maps)
         h, w = q.shape[-2:]
         r0, c0 = h // 2, w // 2
         if c.uses_graph:
             local = q[:, :, r0 - 1 : r0 + 2, c0 - 1 : c0 + 2].flatten(1)
         else:
             local = q[:, :, r0, c0]
-        if self.resnet is not None and self.feature2_proj is not None:
-            local = torch.cat([local, self.feature2_proj(self.resnet(maps))], dim=1)
+        if resnet is not None and self.feature2_proj is not None:
+            local = torch.cat([local, self.feature2_proj(resnet(maps))], dim=1)
         out = self.fusion(local)
         return F.relu(out) if c.uses_graph else out
 

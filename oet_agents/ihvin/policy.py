@@ -52,9 +52,18 @@ def shipped_model_card() -> dict[str, Any]:
 class IHVINGATPolicy:
     """Greedy (argmax over the masked logits) decentralised policy of a trained model."""
 
-    def __init__(self, model: IHVINGAT) -> None:
-        """Wrap ``model`` (put in eval mode; it is not copied)."""
+    def __init__(self, model: IHVINGAT, jit: bool = True) -> None:
+        """Wrap ``model`` (put in eval mode; it is not copied).
+
+        Args:
+            model: The trained model.
+            jit: Run the per-bead branches as frozen TorchScript graphs
+                (:meth:`IHVINGAT.compile_for_inference`, same actions, about 1.5 times
+                faster on CPU; built at the first :meth:`act`, so a pickled policy
+                rebuilds them in its worker process).
+        """
         self.model = model.eval()
+        self.jit = jit  # set to False if compiling fails on this platform
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> IHVINGATPolicy:
@@ -81,6 +90,9 @@ class IHVINGATPolicy:
         actions: dict[AgentID, int] = {a: 0 for a in agents}
         if not active:
             return actions
+        if self.jit and self.model._inference is None:
+            self.jit = self.model.compile_for_inference()  # False: stay eager from now on
+        self.model.eval()
         inputs = inputs_from_env({a: observations[a] for a in active}, infos)
         logits = self.model(**inputs)[0]
         masks = np.stack(
