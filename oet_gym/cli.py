@@ -471,6 +471,8 @@ def _train(args: argparse.Namespace) -> int:
             dagger_rounds=args.dagger_rounds,
             dagger_cases=args.dagger_cases,
             expert=args.expert,
+            dagger_time_limit_s=args.dagger_time_limit,
+            dagger_max_steps=args.dagger_max_steps,
             max_scenes=args.max_scenes,
             epoch_scenes=args.epoch_scenes,
             val_scenes=args.val_scenes,
@@ -549,6 +551,19 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         default="ecbs",
         metavar="NAME",
         help="expert that relabels DAgger states (make_policy name, default: ecbs)",
+    )
+    tr.add_argument(
+        "--dagger-time-limit",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="the expert's time limit per relabelled DAgger step (default: 1.0 s)",
+    )
+    tr.add_argument(
+        "--dagger-max-steps",
+        type=_positive_int,
+        default=60,
+        help="cut DAgger rollouts after N steps (default: 60)",
     )
     tr.add_argument(
         "--init",

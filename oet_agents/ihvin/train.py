@@ -90,6 +90,11 @@ class TrainConfig:
         dagger_rounds: DAgger rounds, one after each of the first epochs.
         dagger_cases: Cases rolled out per DAgger round.
         expert: Expert that relabels DAgger states (``make_policy`` name).
+        dagger_time_limit_s: The expert's time limit per relabelled step (None: the data
+            set's ``time_limit_s``). The policy's own states can be far harder to plan
+            than the expert's; the expert's fallback chain keeps each call within it.
+        dagger_max_steps: Cut DAgger rollouts after this many steps (None: the task's
+            step limit); a policy that is stuck repeats its states.
         max_scenes: Use at most this many training scenes of the data set (None: all).
         epoch_scenes: Scenes per epoch, drawn afresh (without replacement) from all the
             training scenes each epoch (None: every scene, one full pass). Shorter epochs
@@ -119,6 +124,8 @@ class TrainConfig:
     dagger_rounds: int = 0
     dagger_cases: int = 4
     expert: str = "ecbs"
+    dagger_time_limit_s: float | None = 1.0
+    dagger_max_steps: int | None = 60
     max_scenes: int | None = None
     epoch_scenes: int | None = None
     val_scenes: int | None = None
@@ -325,14 +332,19 @@ def validation_success(model: IHVINGAT, spec: Any, n_cases: int) -> float:
 
 
 def dagger_scenes(model: IHVINGAT, spec: Any, seed: int, rnd: int, n_cases: int,
-                  expert_name: str) -> list[Scene]:  # fmt: skip
-    """Roll the greedy policy out and relabel every visited step with the expert."""
+                  expert_name: str, time_limit_s: float | None = None,
+                  max_steps: int | None = None) -> list[Scene]:  # fmt: skip
+    """Roll the greedy policy out and relabel every visited step with the expert.
+
+    ``time_limit_s`` is the expert's limit per step (None: the data set's), ``max_steps``
+    cuts each rollout short (None: the task's step limit).
+    """
     import oet_gym
     from oet_agents import make_policy, run_episode
 
     policy = IHVINGATPolicy(model)
-    # The expert as in data generation: its (generous) time limit, node-limited choices.
-    expert = make_policy(expert_name, time_limit_s=spec.time_limit_s)
+    limit = spec.time_limit_s if time_limit_s is None else time_limit_s
+    expert = make_policy(expert_name, time_limit_s=limit)
     scenes: list[Scene] = []
 
     def relabel(observations: Mapping[str, Any], infos: Mapping[str, Any], _: Any) -> None:
@@ -355,6 +367,9 @@ def dagger_scenes(model: IHVINGAT, spec: Any, seed: int, rnd: int, n_cases: int,
 
     for i in range(n_cases):
         config, reset_seed = _case(spec, np.random.SeedSequence([seed, _DAGGER_STREAM, rnd, i]))
+        if max_steps is not None:
+            config = {**config, "max_steps": min(int(config.get("max_steps", max_steps)),
+                                                 max_steps)}  # fmt: skip
         env = oet_gym.parallel_env(config)
         expert.reset(seed=reset_seed)
         run_episode(env, policy, seed=reset_seed, on_decision=relabel)
@@ -493,7 +508,8 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
         # DAgger: roll the policy out, let the expert relabel, keep the scenes.
         if epoch < config.dagger_rounds:
             new = dagger_scenes(model, spec, config.seed, epoch, config.dagger_cases,
-                                config.expert)  # fmt: skip
+                                config.expert, config.dagger_time_limit_s,
+                                config.dagger_max_steps)  # fmt: skip
             buffer.extend(new)
             record["dagger_scenes"] = len(new)
         history.append(record)
