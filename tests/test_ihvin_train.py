@@ -134,6 +134,8 @@ def test_a_tiny_training_run_lowers_the_loss(data: Path, tmp_path: Path) -> None
     result = train(_config(data, tmp_path, epochs=8, val_cases=0, lr=1e-2))
     after = mean_loss(result.model, scenes, 64)
     assert after < before - 0.1, (before, after)
+    accuracy = [r["val_accuracy"] for r in result.history]
+    assert all(0.0 <= a <= 1.0 for a in accuracy) and accuracy[-1] > accuracy[0]
     assert result.history[-1]["train_loss"] < result.history[0]["train_loss"]
     assert (tmp_path / "best.pt").exists() and (tmp_path / "last.pt").exists()
 

@@ -293,15 +293,30 @@ def batch_loss(model: IHVINGAT, scenes: Sequence[Scene]) -> tuple[Tensor, int]:
 
 
 @torch.no_grad()
+def validation_metrics(
+    model: IHVINGAT, scenes: Sequence[Scene], batch_size: int
+) -> tuple[float, float]:
+    """Bead-weighted mean cross-entropy and accuracy over ``scenes`` (no augmentation).
+
+    The accuracy is the paper's AR on the validation set: the share of beads whose most
+    likely action (argmax of the logits, no action mask) is the expert's. NaN if none.
+    """
+    model.eval()
+    total, hits, count = 0.0, 0, 0
+    for lo in range(0, len(scenes), batch_size):
+        inputs, labels = collate(scenes[lo : lo + batch_size])
+        logits = model(**inputs)
+        real = labels != IGNORE
+        loss = F.cross_entropy(logits[real], labels[real], reduction="sum")
+        total += float(loss)
+        hits += int((logits.argmax(dim=-1) == labels)[real].sum())
+        count += int(real.sum())
+    return (total / count, hits / count) if count else (math.nan, math.nan)
+
+
 def mean_loss(model: IHVINGAT, scenes: Sequence[Scene], batch_size: int) -> float:
     """Bead-weighted mean cross-entropy over ``scenes`` (no augmentation), NaN if none."""
-    model.eval()
-    total, count = 0.0, 0
-    for lo in range(0, len(scenes), batch_size):
-        loss, n = batch_loss(model, scenes[lo : lo + batch_size])
-        total += float(loss.detach()) * n
-        count += n
-    return total / count if count else math.nan
+    return validation_metrics(model, scenes, batch_size)[0]
 
 
 # ---------------------------------------------------------------------- rollouts
@@ -494,11 +509,12 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
 
         # Validation: rollout success, then the loss on the validation split.
         sr = validation_success(model, spec, config.val_cases)
-        val_loss = mean_loss(model, val_scenes, config.batch_size)
+        val_loss, val_accuracy = validation_metrics(model, val_scenes, config.batch_size)
         record = {
             "epoch": epoch + 1,
             "train_loss": total / count,
             "val_loss": val_loss,
+            "val_accuracy": val_accuracy,
             "val_success": sr,
             "scenes": len(scenes),
             "scenes_seen": min(len(scenes), config.epoch_scenes or len(scenes)),
@@ -534,7 +550,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
         if config.progress:
             tqdm.write(
                 f"epoch {epoch + 1}: train loss {record['train_loss']:.4f}, "
-                f"val loss {val_loss:.4f}, val success {sr:.2f}"
+                f"val loss {val_loss:.4f}, val accuracy {val_accuracy:.3f}, val success {sr:.2f}"
             )
     model.eval()
     return TrainResult(model=model, history=history, best=best)
