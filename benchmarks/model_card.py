@@ -2,13 +2,16 @@
 
     python benchmarks/model_card.py --run runs/ihvin18 --data runs/expert18 \
         --train-command "oet train ..." --data-command "oet dataset ..." \
-        --wall-s 3600 [--table2 t2.json] --out oet_agents/checkpoints/ihvin-gat-18.pt
+        --wall-s 3600 [--table2 t2.json] [--init-card earlier.json] \
+        --out oet_agents/checkpoints/ihvin-gat-18.pt
 
 The card (``--out`` with suffix ``.json``) holds: the data set's generator spec and sample
 counts (from its manifest), both commands, the training wall time, the training config
 and per-epoch history (from ``last.pt``), the selected epoch, the machine, and, with
-``--table2``, the rows of ``benchmarks/table2.py --json``. The checkpoint is
-``--run/best.pt``, loaded and saved again through :class:`IHVINGAT` (so it is checked).
+``--table2``, the rows of ``benchmarks/table2.py --json``; with ``--init-card``, the
+training sections of the model the run started from (``oet train --init``) as earlier
+stages. The checkpoint is ``--run/best.pt``, loaded and saved again through
+:class:`IHVINGAT` (so it is checked).
 """
 
 from __future__ import annotations
@@ -36,6 +39,13 @@ def main() -> None:
     p.add_argument("--data-wall-s", type=float, default=None, help="data generation wall time")
     p.add_argument("--table2", type=Path, default=None)
     p.add_argument("--notes", default="")
+    p.add_argument(
+        "--init-card",
+        type=Path,
+        default=None,
+        help="the card of the model this run started from (--init): its training section "
+        "is kept as the first stage",
+    )
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args()
 
@@ -74,6 +84,13 @@ def main() -> None:
         "evaluation": None,
         "notes": args.notes,
     }
+    if args.init_card:
+        earlier = json.loads(args.init_card.read_text())
+        card["training"]["init"] = state["config"].get("init")
+        card["training"]["stages_before"] = [
+            *earlier["training"].get("stages_before", []),
+            {k: v for k, v in earlier["training"].items() if k != "stages_before"},
+        ]
     if args.table2:
         card["evaluation"] = json.loads(args.table2.read_text())
     args.out.with_suffix(".json").write_text(json.dumps(card, indent=2) + "\n")
