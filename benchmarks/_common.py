@@ -14,6 +14,20 @@ def split_counts(n: int, types: int = 3) -> tuple[int, ...]:
     return tuple(n // types + (1 if t < n % types else 0) for t in range(types))
 
 
+def metric_row(result: Any) -> dict[str, Any]:
+    """The paper's metrics and the losses of an ``oet_agents.evaluate`` result, as a dict."""
+    s = result.summary
+    records = result.records
+    return {
+        "AR": s.accuracy_rate,
+        "SR": s.success_rate,
+        "PI": s.path_increase,
+        "escapes": int(sum(r.escapes for r in records)),
+        "collisions": int(sum(r.collisions for r in records)),
+        "expert_SR": sum(bool(r.expert_success) for r in records) / max(len(records), 1),
+    }
+
+
 def cpu_model() -> str:
     """The CPU model name from /proc/cpuinfo (or what platform knows)."""
     model = platform.processor() or platform.machine()

@@ -34,7 +34,7 @@ from typing import Any
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
-from _common import machine_info, split_counts
+from _common import machine_info, metric_row, split_counts
 
 from oet_agents import evaluate
 
@@ -80,18 +80,12 @@ def run_cell(label: str, run: Path, config: dict[str, Any], args: argparse.Names
     result = evaluate(
         policy, config, seeds=seeds, expert=args.expert, workers=args.workers, progress=False
     )
-    s = result.summary
     return {
         "model": label,
         "counts": list(config["bead_counts"]),
         "beads": int(sum(config["bead_counts"])),
         "episodes": len(seeds),
-        "AR": s.accuracy_rate,
-        "SR": s.success_rate,
-        "PI": s.path_increase,
-        "escapes": int(sum(r.escapes for r in result.records)),
-        "collisions": int(sum(r.collisions for r in result.records)),
-        "expert_SR": float(np.mean([bool(r.expert_success) for r in result.records])),
+        **metric_row(result),
         "wall_s": time.perf_counter() - t0,
     }
 

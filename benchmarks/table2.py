@@ -34,7 +34,7 @@ from typing import Any
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
-from _common import machine_info, split_counts
+from _common import machine_info, metric_row, split_counts
 
 from oet_agents import evaluate
 from oet_agents.ihvin.policy import shipped_checkpoint
@@ -76,12 +76,7 @@ def run_row(label: str, path: str, n: int, shield: bool, args: argparse.Namespac
         "counts": split_counts(n),
         "shield": shield,
         "episodes": len(seeds),
-        "AR": s.accuracy_rate,
-        "SR": s.success_rate,
-        "PI": s.path_increase,
-        "escapes": int(sum(r.escapes for r in result.records)),
-        "collisions": int(sum(r.collisions for r in result.records)),
-        "expert_SR": float(np.mean([bool(r.expert_success) for r in result.records])),
+        **metric_row(result),
         "shield_rate": replaced / total if total else None,
         "decision_median_ms": s.decision_time_median_ms,
         "decision_p95_ms": s.decision_time_p95_ms,
