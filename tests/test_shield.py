@@ -121,36 +121,43 @@ def test_stalled_beads_are_handed_to_the_expert():
         ShieldedPolicy(_Still(), patience=0)
 
 
+def _um(rc):
+    """Centre (x, y) in µm of cell (row, col) on the 10 µm grid."""
+    return (rc[1] * 10 + 5.0, rc[0] * 10 + 5.0)
+
+
+class _Left:
+    """Every bead moves left, always."""
+
+    def reset(self, seed=None):
+        pass
+
+    def act(self, observations, infos):
+        from oet_gym.actions import Action
+
+        return {agent: int(Action.LEFT) for agent in observations}
+
+
 def test_an_arrival_that_walls_off_another_bead_is_handed_to_the_expert():
     from oet_agents.shield import sealing_arrivals
     from oet_gym.actions import Action
 
     # a wall of obstacles in column 6 with one gap at row 8; the ps10 bead's goal is the
     # gap, the ps15 bead's goal lies behind it: the ps10 bead must not arrive first
-    def um(rc):
-        return (rc[1] * 10 + 5.0, rc[0] * 10 + 5.0)
-
     cfg = dict(
         SMALL,
         bead_counts=(1, 1, 0),
         obstacle_cells=tuple((r, 6) for r in range(16) if r != 8),
-        starts_um=(um((8, 7)), um((8, 12))),
-        goals_um=(um((8, 6)), um((8, 2))),
+        starts_um=(_um((8, 7)), _um((8, 12))),
+        goals_um=(_um((8, 6)), _um((8, 2))),
     )
     snap = _snapshot(oet_gym.parallel_env(**cfg), 0)
     a, b = snap.agent_ids
     assert sealing_arrivals(snap, {a: int(Action.LEFT), b: 0}) == {a, b}
     assert sealing_arrivals(snap, {a: 0, b: int(Action.LEFT)}) == set()
 
-    class Left:
-        def reset(self, seed=None):
-            pass
-
-        def act(self, observations, infos):
-            return {agent: int(Action.LEFT) for agent in observations}
-
-    assert not run_episode(oet_gym.parallel_env(**cfg), Left(), seed=0).success
-    shielded = ShieldedPolicy(Left(), expert="cbs", patience=None)
+    assert not run_episode(oet_gym.parallel_env(**cfg), _Left(), seed=0).success
+    shielded = ShieldedPolicy(_Left(), expert="cbs", patience=None)
     m = run_episode(oet_gym.parallel_env(**cfg), shielded, seed=0)
     assert m.success and shielded.stats()["beads_handed_over"] == 2
 
@@ -163,15 +170,12 @@ def test_an_arrival_that_walls_off_a_goal_another_bead_needs_is_caught():
     # gap, one cell behind the wall, one on the right. Once the gap's bead arrives, both
     # beads still to come can reach a free goal (the right one): a per-bead check passes,
     # but only one of them can have it; the goal behind the wall is lost.
-    def um(rc):
-        return (rc[1] * 10 + 5.0, rc[0] * 10 + 5.0)
-
     cfg = dict(
         SMALL,
         bead_counts=(3, 0, 0),
         obstacle_cells=tuple((r, 6) for r in range(16) if r != 8),
-        starts_um=(um((8, 7)), um((3, 12)), um((13, 12))),
-        goals_um=(um((8, 6)), um((8, 2)), um((12, 12))),
+        starts_um=(_um((8, 7)), _um((3, 12)), _um((13, 12))),
+        goals_um=(_um((8, 6)), _um((8, 2)), _um((12, 12))),
     )
     import dataclasses
 
@@ -188,14 +192,7 @@ def test_an_arrival_that_walls_off_a_goal_another_bead_needs_is_caught():
     assert gap in sealed and sealed & others
     assert sealing_arrivals(snap, {a: 0 for a in snap.agent_ids}) == set()
 
-    class Left:
-        def reset(self, seed=None):
-            pass
-
-        def act(self, observations, infos):
-            return {agent: int(Action.LEFT) for agent in observations}
-
     # Left is legal for ever on the right side, so the watchdog has to hand that bead over.
-    shielded = ShieldedPolicy(Left(), expert="cbs", patience=5)
+    shielded = ShieldedPolicy(_Left(), expert="cbs", patience=5)
     m = run_episode(oet_gym.parallel_env(**cfg), shielded, seed=0)
     assert m.success and m.escapes == m.collisions == 0
