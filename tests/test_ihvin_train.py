@@ -263,3 +263,17 @@ def test_init_starts_from_a_saved_model_and_rejects_another_architecture(
     other = dict(SMALL, node_dim=SMALL["node_dim"] * 2)
     with pytest.raises(TrainError, match="node_dim"):
         train(_config(data, tmp_path / "e", model=other, init=str(tmp_path / "a" / "best.pt")))
+
+
+def test_dagger_rollouts_stop_at_dagger_max_steps(data: Path) -> None:
+    from oet_agents.dataset import load_manifest
+    from oet_agents.ihvin.train import dagger_scenes
+
+    spec = GenerationSpec.from_dict(load_manifest(data)["generator"])
+    torch.manual_seed(0)
+    model = IHVINGAT(IHVINGATConfig(grid_shape=(16, 16), **SMALL))  # untrained: wanders
+    full = dagger_scenes(model, spec, 0, 0, 2, "ecbs", time_limit_s=0.5)
+    short = dagger_scenes(model, spec, 0, 0, 2, "ecbs", time_limit_s=0.5, max_steps=3)
+    assert len(full) > 6 and 0 < len(short) <= 6
+    # The same states, relabelled the same way, up to the cut.
+    assert all(np.array_equal(a.actions, b.actions) for a, b in zip(short, full[:3], strict=False))
