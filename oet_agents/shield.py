@@ -66,7 +66,10 @@ def _joint_move(
 
 
 def violations(
-    snapshot: TaskSnapshot, actions: Mapping[AgentID, int], free: np.ndarray | None = None
+    snapshot: TaskSnapshot,
+    actions: Mapping[AgentID, int],
+    free: np.ndarray | None = None,
+    margin_um: float = 0.0,
 ) -> set[AgentID]:
     """The agents whose action, in this joint move, breaks a constraint (see module doc).
 
@@ -74,6 +77,10 @@ def violations(
         snapshot: The state before the move.
         actions: An action (0–8) for every active agent (missing agents stop).
         free: Optional ``(T, H, W)`` cells each bead type may occupy (computed if None).
+        margin_um: Added to r_s between two active beads, as the expert plans
+            (:class:`oet_agents.expert.ExpertPolicy`'s ``safety_margin_um``, by the same
+            rule: a pair whose cells or goals are already closer than r_s + margin keeps
+            the bare r_s).
     """
     if free is None:
         from oet_agents.mapf import MAPFProblem
@@ -88,13 +95,25 @@ def violations(
             bad.add(i)
     present = active | (snapshot.status == ARRIVED)
     cell = snapshot.cell_um
+    t = snapshot.agent_types
+    limit = snapshot.safe_distances[t[:, None], t[None, :]]
+    if margin_um > 0:
+        # As the expert's MAPFProblem: the margin between active beads only, and not for
+        # a pair whose cells or goals already sit inside it.
+        wide = limit + margin_um
+        both = active[:, None] & active[None, :]
+        for cells in (snapshot.cells, snapshot.goals):
+            d = (cells[:, None, :] - cells[None, :, :]).astype(np.float64) * cell
+            both &= np.hypot(d[..., 0], d[..., 1]) >= wide
+        limit = np.where(both, wide, limit)
     pairs = conflict_pairs(
         cell_centres(snapshot.cells, cell),
-        snapshot.agent_types,
+        t,
         snapshot.safe_distances,
         mask=active,
         end=cell_centres(np.clip(end, 0, [h - 1, w - 1]), cell),
         present=present,
+        limit=limit,
     )
     for i, j in pairs:
         bad.update(k for k in (i, j) if active[k])
@@ -201,6 +220,7 @@ class ShieldedPolicy:
         policy: Policy | str,
         expert: Policy | str = "cbs",
         patience: int | None = 10,
+        margin_um: float | None = None,
         **expert_kwargs: Any,
     ) -> None:
         """Wrap ``policy`` (an object or a registered name) with ``expert`` as the repair.
@@ -210,6 +230,9 @@ class ShieldedPolicy:
             expert: The repair (and the hand-over policy of stalled beads).
             patience: Steps without a new best distance to the goal after which a bead
                 is handed to the expert (None: never).
+            margin_um: Added to r_s between active beads in the check (see
+                :func:`violations`); None: the expert's ``safety_margin_um`` (1 µm for
+                the planning experts; 0 for an expert without one).
             **expert_kwargs: Passed to ``make_policy(expert)``.
         """
         if patience is not None and (not isinstance(patience, int) or patience < 1):
@@ -218,6 +241,11 @@ class ShieldedPolicy:
         self.policy = make_policy(policy) if isinstance(policy, str) else policy
         self.expert = make_policy(expert, **expert_kwargs) if isinstance(expert, str) else expert
         self.patience = patience
+        if margin_um is None:
+            margin_um = float(getattr(self.expert, "safety_margin_um", 0.0))
+        if not margin_um >= 0:
+            raise ValueError(f"ShieldedPolicy: margin_um must be >= 0, got {margin_um!r}")
+        self.margin_um = float(margin_um)
         self._reset_counters()
 
     def _reset_counters(self) -> None:
@@ -299,7 +327,7 @@ class ShieldedPolicy:
             if any(a in self.handed_over for a in proposed):
                 out = {a: (expert().get(a, 0) if a in self.handed_over else v)
                        for a, v in proposed.items()}  # fmt: skip
-            return self._repair(snapshot, out, free, expert)
+            return self._repair(snapshot, out, free, expert, self.margin_um)
 
         out = rebuilt()
         for _ in range(self.handover_rounds):
@@ -313,7 +341,7 @@ class ShieldedPolicy:
                 continue
             # Already the expert's moves: hold the arrivals back one step if that is safe.
             held = {a: (0 if a in arriving else v) for a, v in out.items()}
-            if not violations(snapshot, held, free):
+            if not violations(snapshot, held, free, self.margin_um):
                 out = held
             break
         changed = sum(out[a] != proposed[a] for a in proposed)
@@ -330,17 +358,25 @@ class ShieldedPolicy:
         actions: dict[AgentID, int],
         free: np.ndarray,
         expert: Any,
+        margin_um: float = 0.0,
     ) -> dict[AgentID, int]:
-        """The joint move with its violations repaired (module doc: mixed, all-expert, stop)."""
-        bad = violations(snapshot, actions, free)
+        """The joint move with its violations repaired (module doc: mixed, all-expert, stop).
+
+        The checks use r_s + ``margin_um``; the expert's own joint move is also accepted
+        if it keeps the bare r_s (it may follow a plan whose margin exemptions were
+        decided at an earlier step).
+        """
+        bad = violations(snapshot, actions, free, margin_um)
         if not bad:
             return actions
         ex = expert()
         mixed = {a: (ex.get(a, 0) if a in bad else v) for a, v in actions.items()}
-        if not violations(snapshot, mixed, free):
+        if not violations(snapshot, mixed, free, margin_um):
             return mixed
         everyone = {a: ex.get(a, 0) for a in actions}
-        if not violations(snapshot, everyone, free):
+        if not violations(snapshot, everyone, free, margin_um):
+            return everyone
+        if margin_um > 0 and not violations(snapshot, everyone, free):
             return everyone
         return {a: (0 if a in bad else v) for a, v in actions.items()}
 

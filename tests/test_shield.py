@@ -31,6 +31,23 @@ def test_violations_between_a_ps10_and_a_ps20_and_at_the_wall():
     assert violations(snap, {a: 4}) == set()
 
 
+def test_the_margin_widens_r_s_between_moving_beads_unless_already_inside_it():
+    import dataclasses
+
+    cfg = dict(SMALL, bead_counts=(1, 0, 1), starts_um=((55.0, 55.0), (95.0, 55.0)))
+    snap = _snapshot(oet_gym.parallel_env(**cfg), 0)
+    snap = dataclasses.replace(snap, goals=np.array([[0, 0], [15, 15]]))  # goals far apart
+    a, b = snap.agent_ids
+    move = {a: 4, b: 0}  # 40 µm -> 30 µm; r_s(ps10, ps20) = 26.1 µm
+    assert violations(snap, move) == set()
+    assert violations(snap, move, margin_um=1.0) == set()  # 30 >= 27.1
+    assert violations(snap, move, margin_um=5.0) == {a, b}  # 30 < 31.1
+    assert violations(snap, move, margin_um=15.0) == set()  # 40 < 41.1 now: bare r_s
+    assert ShieldedPolicy("random", expert="cbs").margin_um == 1.0  # the expert's margin
+    with pytest.raises(ValueError, match="margin_um"):
+        ShieldedPolicy("random", expert="cbs", margin_um=-1.0)
+
+
 def test_conflicting_joint_move_is_flagged_for_both():
     cfg = dict(SMALL, bead_counts=(2, 0, 0), starts_um=((55.0, 55.0), (85.0, 55.0)))
     snap = _snapshot(oet_gym.parallel_env(**cfg), 0)
