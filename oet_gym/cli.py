@@ -480,6 +480,9 @@ def _train(args: argparse.Namespace) -> int:
             init=args.init,
             lr_schedule=args.lr_schedule,
             lr_min=args.lr_min,
+            targets=args.targets,
+            unsafe_weight=args.unsafe_weight,
+            mask_logits=args.mask_logits,
             progress=not args.quiet,
         )
     except TrainError as exc:
@@ -580,6 +583,25 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     )
     tr.add_argument(
         "--lr-min", type=float, default=0.0, help="final learning rate of the cosine schedule"
+    )
+    tr.add_argument(
+        "--targets",
+        choices=("expert", "safe-ties"),
+        default="expert",
+        help="expert: cross-entropy of the expert's action (default); safe-ties: likelihood "
+        "of the expert's move or a move of equal path cost that keeps r_s",
+    )
+    tr.add_argument(
+        "--unsafe-weight",
+        type=float,
+        default=0.0,
+        help="weight of the penalty -log(1 - P(moves inside r_s of another bead's expert "
+        "move)) (default 0)",
+    )
+    tr.add_argument(
+        "--mask-logits",
+        action="store_true",
+        help="train on the logits masked by the policy's action mask",
     )
     tr.add_argument("--resume", action="store_true", help="continue from --out/last.pt")
     tr.add_argument("--quiet", action="store_true", help="no progress bars")

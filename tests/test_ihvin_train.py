@@ -21,11 +21,17 @@ from oet_agents.ihvin.train import (  # noqa: E402
     TrainConfig,
     TrainError,
     augment_scene,
+    batch_loss,
     load_scenes,
     mean_loss,
+    scene_targets,
     train,
 )
-from oet_gym.actions import DIHEDRAL_MATRICES, Action  # noqa: E402
+from oet_gym.actions import (  # noqa: E402
+    DIHEDRAL_MATRICES,
+    Action,
+    dihedral_action_permutations,
+)
 from oet_gym.cli import main  # noqa: E402
 from oet_gym.task.grid import cell_centres  # noqa: E402
 
@@ -175,12 +181,94 @@ def test_cli_train(data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str
     out = tmp_path / "cli"
     args = ["train", "--data", str(data), "--out", str(out), "--epochs", "1"]
     args += ["--batch-size", "16", "--val-cases", "1", "--quiet", "--model", json.dumps(SMALL)]
+    args += ["--targets", "safe-ties", "--unsafe-weight", "0.5", "--mask-logits"]
     assert main(args) == 0
     assert "best epoch 1" in capsys.readouterr().out
+    saved = torch.load(out / "last.pt", weights_only=False)["config"]
+    objective = (saved["targets"], saved["unsafe_weight"], saved["mask_logits"])
+    assert objective == ("safe-ties", 0.5, True)
     assert main([*args[:6], "2", *args[7:], "--resume"]) == 0
     assert IHVINGATPolicy.load(out / "best.pt").model.config.grid_shape == (16, 16)
     assert main(["train", "--data", str(tmp_path / "none"), "--out", str(out), "--quiet"]) == 2
     assert "no manifest" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------- targets
+def _two_bead_scene(other: tuple[int, int]) -> Scene:
+    """Bead 0 at (8, 4) with its goal 5 rows down and 2 columns right, expert move DOWN;
+    bead 1 (same type, r_s 1.5 cells) standing at ``other``; the cell above bead 0 occupied.
+    """
+    maps = np.zeros((2, 3, 16, 16), dtype=np.uint8)
+    maps[:, 0, 8, 8] = 1
+    maps[0, 1, 8 + 5, 8 + 2] = 1
+    maps[1, 1, 8, 8] = 1
+    maps[0, 2, 7, 8] = 1
+    return Scene(
+        maps=maps,
+        positions=np.array([(8, 4), other], dtype=np.float32),
+        types=np.array([0, 0]),
+        actions=np.array([Action.DOWN, Action.STOP]),
+        rs=np.full((1, 1), 1.5, dtype=np.float32),
+    )
+
+
+def test_scene_targets_allow_safe_ties_and_flag_moves_inside_r_s() -> None:
+    allowed, unsafe, movable = scene_targets(_two_bead_scene(other=(2, 14)))
+    # (5, 2) to go: DOWN and DOWN_RIGHT both leave 4 steps and the same straightness.
+    assert set(np.flatnonzero(allowed[0])) == {Action.DOWN, Action.DOWN_RIGHT}
+    assert set(np.flatnonzero(allowed[1])) == {Action.STOP}  # no ties for a STOP
+    assert not unsafe.any()
+    assert not movable[0, Action.UP] and movable[0].sum() == 8
+    # Bead 1 standing at (10, 6): DOWN_RIGHT ends sqrt(2) < 1.5 cells from it.
+    allowed, unsafe, _ = scene_targets(_two_bead_scene(other=(10, 6)))
+    assert set(np.flatnonzero(allowed[0])) == {Action.DOWN}
+    assert unsafe[0, Action.DOWN_RIGHT] and not unsafe[0, Action.RIGHT]
+    # ... and bead 1's moves towards bead 0's expert move are unsafe too.
+    assert unsafe[1, Action.UP_LEFT] and not unsafe[1, Action.STOP]
+
+
+def test_scene_targets_commute_with_the_symmetries(data: Path) -> None:
+    perms = dihedral_action_permutations()
+    scenes = load_scenes(data, "train", limit=40)
+    for scene in scenes:
+        base = scene_targets(scene)
+        for g in range(8):
+            for mine, theirs in zip(scene_targets(augment_scene(scene, g)), base, strict=True):
+                np.testing.assert_array_equal(mine[:, perms[g]], theirs)
+    assert any(t[0].sum() > len(t[0]) for t in map(scene_targets, scenes))  # some ties
+
+
+def test_safe_ties_objective_bounds_and_training(data: Path, tmp_path: Path) -> None:
+    scenes = load_scenes(data, "train", limit=32)
+    torch.manual_seed(0)
+    model = IHVINGAT(IHVINGATConfig(grid_shape=(16, 16), **SMALL)).requires_grad_(False)
+    ce, _ = batch_loss(model, scenes)
+    ties, _ = batch_loss(model, scenes, "safe-ties")
+    penalised, _ = batch_loss(model, scenes, "safe-ties", unsafe_weight=1.0)
+    masked, _ = batch_loss(model, scenes, "safe-ties", mask_logits=True)
+    assert float(ties) < float(ce)  # the set holds the expert's move and some ties
+    assert float(penalised) > float(ties) and float(masked) < float(ties)
+    result = train(
+        _config(
+            data,
+            tmp_path,
+            epochs=6,
+            val_cases=0,
+            lr=1e-2,
+            targets="safe-ties",
+            unsafe_weight=1.0,
+            mask_logits=True,
+        )
+    )
+    first, last = result.history[0], result.history[-1]
+    assert last["train_loss"] < first["train_loss"]
+    for key in ("val_masked_accuracy", "val_set_accuracy", "val_unsafe_rate"):
+        assert 0.0 <= last[key] <= 1.0, key
+    assert last["val_set_accuracy"] >= last["val_masked_accuracy"]
+    with pytest.raises(TrainError, match="targets 'best'"):
+        _config(data, tmp_path, targets="best")
+    with pytest.raises(TrainError, match="unsafe_weight -1"):
+        _config(data, tmp_path, unsafe_weight=-1.0)
 
 
 # ---------------------------------------------------------------------- policy

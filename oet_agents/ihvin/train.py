@@ -49,7 +49,13 @@ from oet_agents.dataset import DatasetError, ExpertDataset, load_manifest
 from oet_agents.ihvin.config import IHVINGATConfig
 from oet_agents.ihvin.model import IHVINGAT
 from oet_agents.ihvin.policy import IHVINGATPolicy
-from oet_gym.actions import DIHEDRAL_MATRICES, dihedral_action_permutations, transform_grid
+from oet_gym.actions import (
+    ACTION_DELTAS,
+    ACTION_LENGTHS,
+    DIHEDRAL_MATRICES,
+    dihedral_action_permutations,
+    transform_grid,
+)
 
 __all__ = [
     "Scene",
@@ -60,10 +66,12 @@ __all__ = [
     "batch_loss",
     "collate",
     "load_scenes",
+    "scene_targets",
     "train",
 ]
 
 LR_SCHEDULES = ("constant", "cosine")
+TARGETS = ("expert", "safe-ties")
 IGNORE = -100  # label of padding beads (ignored by the cross-entropy)
 _DAGGER_STREAM = 3  # SeedSequence([seed, 3, round, i]): never a data set split (0, 1, 2)
 
@@ -110,6 +118,16 @@ class TrainConfig:
         lr_schedule: ``"constant"`` (``lr`` throughout) or ``"cosine"`` (``lr`` decays along
             a half cosine to ``lr_min`` over the ``epochs`` epochs, updated every batch).
         lr_min: The final learning rate of the cosine schedule.
+        targets: ``"expert"``: the cross-entropy of the expert's action. ``"safe-ties"``:
+            the log-likelihood of the set of moves that tie with the expert's on its own
+            path cost and keep r_s from the other beads' expert moves (see
+            :func:`scene_targets`); the expert breaks those ties by search order, which no
+            local observation shows and no dihedral symmetry preserves.
+        unsafe_weight: Weight of the penalty ``-log(1 - P(unsafe moves))``: the moves that
+            would bring the bead inside r_s of another bead's expert move (0: none).
+        mask_logits: Train on the logits masked as the policy masks them (moves out of the
+            workspace or into occupied cells get probability 0; the expert's own move and
+            STOP stay allowed).
         progress: Show tqdm progress bars.
     """
 
@@ -133,6 +151,9 @@ class TrainConfig:
     init: str | None = None
     lr_schedule: str = "constant"
     lr_min: float = 0.0
+    targets: str = "expert"
+    unsafe_weight: float = 0.0
+    mask_logits: bool = False
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -142,6 +163,10 @@ class TrainConfig:
             )
         if not (self.lr > 0 and math.isfinite(self.lr)):
             raise TrainError(f"lr {self.lr!r}: expected a finite number > 0")
+        if self.targets not in TARGETS:
+            raise TrainError(f"targets {self.targets!r}: expected one of {', '.join(TARGETS)}")
+        if not (self.unsafe_weight >= 0 and math.isfinite(self.unsafe_weight)):
+            raise TrainError(f"unsafe_weight {self.unsafe_weight!r}: expected a finite number >= 0")
         if not (0 <= self.lr_min <= self.lr):
             raise TrainError(f"lr_min {self.lr_min!r}: expected 0 <= lr_min <= lr ({self.lr})")
 
@@ -282,41 +307,173 @@ def collate(scenes: Sequence[Scene]) -> tuple[dict[str, Tensor], Tensor]:
     return inputs, labels
 
 
+# ---------------------------------------------------------------------- targets
+_SQRT2 = math.sqrt(2.0)
+
+
+def scene_targets(scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per bead and action: ``allowed`` (the target set), ``unsafe`` and ``movable``.
+
+    All three are ``(A, 9)`` bool, computed from the scene alone (so they commute with
+    :func:`augment_scene`: every quantity below is invariant under the dihedral group).
+
+    * ``allowed``: the expert's action, and the moves that *tie* with it and are safe. A
+      move ties when it leaves the same Chebyshev distance to the goal (the expert's path
+      cost, one step per move) and the same length-plus-octile-distance (the expert's
+      straighter-path tie-break), i.e. when the expert's search could have taken it at the
+      same cost. The goal is read from the goal map; a bead whose goal is projected onto
+      the map's edge (or one cell inside it), or whose expert action is STOP, has no ties.
+    * ``unsafe``: the moves (not allowed) that bring the bead closer than r_s to another
+      bead of the scene while that one makes its expert move (closest approach of the two
+      straight moves, as the env checks). Pairs already inside r_s do not count.
+    * ``movable``: what the policy's action mask allows, read from the occupancy map (the
+      cell a move leads to is free; the map is 1 outside the workspace), and STOP. The
+      expert's move is not always in it: the expert may follow a bead that leaves the cell.
+    """
+    s = scene.unpacked()
+    labels = np.asarray(s.actions, dtype=np.int64)
+    types = np.asarray(s.types, dtype=np.int64)
+    n = len(labels)
+    h, w = s.maps.shape[-2:]
+    idx = np.arange(n)
+    delta = ACTION_DELTAS.astype(np.float64)
+
+    # Ties on the expert's own path cost.
+    goal = s.maps[:, 1].reshape(n, -1).argmax(axis=1)
+    gr, gc = np.divmod(goal, w)
+    offset = np.stack([gr - h // 2, gc - w // 2], axis=1).astype(np.float64)
+    # The map's edges sit at offsets -H/2 and H/2 - 1; judged symmetrically so that the
+    # rule commutes with the symmetries, which map an offset to its negative.
+    on_edge = np.abs(offset).max(axis=1) >= min(h, w) // 2 - 1
+    rest = np.abs(offset[:, None, :] - delta[None])  # (A, 9, 2)
+    far, near = rest.max(axis=-1), rest.min(axis=-1)
+    key = ACTION_LENGTHS[None] + far - near + _SQRT2 * near
+    ties = (far == far[idx, labels][:, None]) & (np.abs(key - key[idx, labels][:, None]) < 1e-6)
+    ties[:, 0] = False
+    ties &= ((labels != 0) & ~on_edge)[:, None]
+
+    # Closest approach of bead j's move a and bead k's expert move.
+    pos = s.positions.astype(np.float64)
+    r0 = pos[:, None, None, :] - pos[None, None, :, :]  # (A, 1, A, 2): j - k
+    v = delta[None, :, None, :] - delta[labels][None, None, :, :]  # (1, 9, A, 2)
+    vv = (v * v).sum(axis=-1)
+    t = np.clip(-(r0 * v).sum(axis=-1) / np.where(vv > 0, vv, 1.0), 0.0, 1.0)
+    c = r0 + t[..., None] * v
+    limit = s.rs[types[:, None], types[None, :]].astype(np.float64)  # (A, A)
+    inside = (r0[:, 0] ** 2).sum(axis=-1) < limit**2
+    close = ((c * c).sum(axis=-1) < limit[:, None, :] ** 2) & ~inside[:, None, :]
+    close[idx, :, idx] = False
+    unsafe = close.any(axis=-1)
+
+    allowed = ties & ~unsafe
+    allowed[idx, labels] = True
+    unsafe &= ~allowed
+    rows = h // 2 + ACTION_DELTAS[:, 0]
+    cols = w // 2 + ACTION_DELTAS[:, 1]
+    movable = s.maps[:, 2][:, rows, cols] == 0
+    movable[:, 0] = True
+    return allowed, unsafe, movable
+
+
+def collate_targets(scenes: Sequence[Scene], n: int) -> tuple[Tensor, Tensor, Tensor]:
+    """:func:`scene_targets` of ``scenes``, padded to ``(B, n, 9)`` (padding: all False)."""
+    out = torch.zeros(3, len(scenes), n, ACTION_DELTAS.shape[0], dtype=torch.bool)
+    for i, scene in enumerate(scenes):
+        for k, arr in enumerate(scene_targets(scene)):
+            out[k, i, : len(arr)] = torch.from_numpy(arr)
+    return out[0], out[1], out[2]
+
+
 # ---------------------------------------------------------------------- loss
-def batch_loss(model: IHVINGAT, scenes: Sequence[Scene]) -> tuple[Tensor, int]:
-    """Mean cross-entropy over the real beads of ``scenes``, and their number."""
+def _objective(
+    logits: Tensor,
+    labels: Tensor,
+    scenes: Sequence[Scene],
+    targets: str,
+    unsafe_weight: float,
+    mask_logits: bool,
+    reduction: str = "mean",
+) -> Tensor:
+    real = labels != IGNORE
+    if targets == "expert" and unsafe_weight == 0 and not mask_logits:
+        loss = F.cross_entropy(logits[real], labels[real], reduction=reduction)
+        return loss
+    allowed, unsafe, movable = collate_targets(scenes, logits.shape[1])
+    if targets == "expert":
+        allowed = F.one_hot(labels.clamp(min=0), logits.shape[-1]).bool() & real[..., None]
+    if mask_logits:  # the target set stays allowed: the expert may follow a bead
+        logits = logits.masked_fill(~(movable | allowed), float("-inf"))
+    logp = F.log_softmax(logits[real], dim=-1)
+    per_bead = -torch.logsumexp(logp.masked_fill(~allowed[real], float("-inf")), dim=-1)
+    if unsafe_weight > 0:
+        p_unsafe = logp.exp().masked_fill(~unsafe[real], 0.0).sum(dim=-1)
+        per_bead = per_bead - unsafe_weight * torch.log1p(-p_unsafe.clamp(max=1 - 1e-6))
+    return per_bead.mean() if reduction == "mean" else per_bead.sum()
+
+
+def batch_loss(
+    model: IHVINGAT,
+    scenes: Sequence[Scene],
+    targets: str = "expert",
+    unsafe_weight: float = 0.0,
+    mask_logits: bool = False,
+) -> tuple[Tensor, int]:
+    """Mean loss over the real beads of ``scenes``, and their number.
+
+    With the defaults the cross-entropy of the expert actions; ``targets``,
+    ``unsafe_weight`` and ``mask_logits`` as in :class:`TrainConfig`.
+    """
     inputs, labels = collate(scenes)
     logits = model(**inputs)
-    loss = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), labels.reshape(-1),
-                           ignore_index=IGNORE)  # fmt: skip
+    loss = _objective(logits, labels, scenes, targets, unsafe_weight, mask_logits)
     return loss, int((labels != IGNORE).sum())
 
 
 @torch.no_grad()
 def validation_metrics(
-    model: IHVINGAT, scenes: Sequence[Scene], batch_size: int
-) -> tuple[float, float]:
-    """Bead-weighted mean cross-entropy and accuracy over ``scenes`` (no augmentation).
+    model: IHVINGAT,
+    scenes: Sequence[Scene],
+    batch_size: int,
+    targets: str = "expert",
+    unsafe_weight: float = 0.0,
+    mask_logits: bool = False,
+) -> dict[str, float]:
+    """Bead-weighted validation metrics over ``scenes`` (no augmentation; NaN if empty).
 
-    The accuracy is the paper's AR on the validation set: the share of beads whose most
-    likely action (argmax of the logits, no action mask) is the expert's. NaN if none.
+    * ``loss``: the training objective (by default the cross-entropy).
+    * ``accuracy``: the paper's AR on the validation set, the share of beads whose most
+      likely action (argmax of the logits, no action mask) is the expert's.
+    * ``masked_accuracy``: the same with the policy's action mask (the move the greedy
+      policy would make).
+    * ``set_accuracy``: the masked argmax is in the target set of :func:`scene_targets`
+      (the expert's move or a safe tie).
+    * ``unsafe_rate``: the masked argmax is one of :func:`scene_targets`' unsafe moves.
     """
     model.eval()
-    total, hits, count = 0.0, 0, 0
+    keys = ("loss", "accuracy", "masked_accuracy", "set_accuracy", "unsafe_rate")
+    sums = dict.fromkeys(keys, 0.0)
+    count = 0
     for lo in range(0, len(scenes), batch_size):
-        inputs, labels = collate(scenes[lo : lo + batch_size])
+        batch = scenes[lo : lo + batch_size]
+        inputs, labels = collate(batch)
         logits = model(**inputs)
         real = labels != IGNORE
-        loss = F.cross_entropy(logits[real], labels[real], reduction="sum")
-        total += float(loss)
-        hits += int((logits.argmax(dim=-1) == labels)[real].sum())
+        sums["loss"] += float(
+            _objective(logits, labels, batch, targets, unsafe_weight, mask_logits, "sum")
+        )
+        sums["accuracy"] += int((logits.argmax(dim=-1) == labels)[real].sum())
+        allowed, unsafe, movable = collate_targets(batch, logits.shape[1])
+        greedy = logits.masked_fill(~movable, float("-inf")).argmax(dim=-1, keepdim=True)
+        sums["masked_accuracy"] += int((greedy[..., 0] == labels)[real].sum())
+        sums["set_accuracy"] += int(allowed.gather(-1, greedy)[..., 0][real].sum())
+        sums["unsafe_rate"] += int(unsafe.gather(-1, greedy)[..., 0][real].sum())
         count += int(real.sum())
-    return (total / count, hits / count) if count else (math.nan, math.nan)
+    return {k: (v / count if count else math.nan) for k, v in sums.items()}
 
 
 def mean_loss(model: IHVINGAT, scenes: Sequence[Scene], batch_size: int) -> float:
     """Bead-weighted mean cross-entropy over ``scenes`` (no augmentation), NaN if none."""
-    return validation_metrics(model, scenes, batch_size)[0]
+    return validation_metrics(model, scenes, batch_size)["loss"]
 
 
 # ---------------------------------------------------------------------- rollouts
@@ -482,6 +639,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
         buffer = [Scene(**d) for d in state["buffer"]]
 
     perms = 8 if config.augment else 1
+    objective = (config.targets, config.unsafe_weight, config.mask_logits)
     for epoch in range(start, config.epochs):
         # One epoch: shuffled batches of scenes, one random symmetry per scene.
         rng = np.random.default_rng([config.seed, epoch])
@@ -499,7 +657,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
                 group["lr"] = learning_rate(config, (epoch + b / len(bar)) / config.epochs)
             gs = rng.integers(perms, size=len(idx))
             batch = [augment_scene(scenes[i], int(g)) for i, g in zip(idx, gs, strict=True)]
-            loss, n = batch_loss(model, batch)
+            loss, n = batch_loss(model, batch, *objective)
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
@@ -509,12 +667,16 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
 
         # Validation: rollout success, then the loss on the validation split.
         sr = validation_success(model, spec, config.val_cases)
-        val_loss, val_accuracy = validation_metrics(model, val_scenes, config.batch_size)
+        val = validation_metrics(model, val_scenes, config.batch_size, *objective)
+        val_loss, val_accuracy = val["loss"], val["accuracy"]
         record = {
             "epoch": epoch + 1,
             "train_loss": total / count,
             "val_loss": val_loss,
             "val_accuracy": val_accuracy,
+            "val_masked_accuracy": val["masked_accuracy"],
+            "val_set_accuracy": val["set_accuracy"],
+            "val_unsafe_rate": val["unsafe_rate"],
             "val_success": sr,
             "scenes": len(scenes),
             "scenes_seen": min(len(scenes), config.epoch_scenes or len(scenes)),
@@ -550,7 +712,9 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
         if config.progress:
             tqdm.write(
                 f"epoch {epoch + 1}: train loss {record['train_loss']:.4f}, "
-                f"val loss {val_loss:.4f}, val accuracy {val_accuracy:.3f}, val success {sr:.2f}"
+                f"val loss {val_loss:.4f}, val accuracy {val_accuracy:.3f} "
+                f"(masked {val['masked_accuracy']:.3f}, in set {val['set_accuracy']:.3f}, "
+                f"unsafe {val['unsafe_rate']:.4f}), val success {sr:.2f}"
             )
     model.eval()
     return TrainResult(model=model, history=history, best=best)
