@@ -15,8 +15,9 @@ the expert's; the share of replaced actions is printed).
 ``--models`` evaluates further checkpoints (the ablations of Fig. 7e-g: ``oet train --model
 '{"variant": "ihvin-gat-noweights"}'`` and ``hvin-gat-noweights``; with ``--beads 1`` the
 single-target ones of Fig. 7a-c) raw, next to ``--model``. The script also prints the
-policy's decision time: the median of ``policy.act`` per step in the 25-bead rows, and the
-model's forward pass on 25 and 100 synthetic beads with 1 and 2 torch threads. The
+policy's decision time: the median of ``policy.act`` per step in the 25-bead rows, the
+model's forward pass on 25 and 100 synthetic beads with 1 and 2 torch threads, and
+``policy.act`` with 2 threads on real 25-bead states while all 25 beads are active. The
 evaluation runs one torch thread per process (``OMP_NUM_THREADS=1`` unless set).
 """
 
@@ -128,6 +129,51 @@ def forward_times(
     return out
 
 
+def act_times(
+    path: str, n: int = 25, seeds: int = 20, steps: int = 3, threads: int = 2, seed0: int = 10_000
+) -> dict:
+    """``IHVINGATPolicy.act`` time (ms) on real task states with all ``n`` beads active.
+
+    The whole decision of a step as the env runs it (inputs from the observations, the
+    compiled forward pass, the action mask), on the first ``steps`` steps of ``seeds``
+    episodes of the default task (kinematic backend, which only changes how the beads move
+    between the timed calls) while no bead has arrived yet; one warm-up call first.
+    """
+    import torch
+
+    import oet_gym
+    from oet_agents.ihvin.policy import IHVINGATPolicy
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    policy = IHVINGATPolicy.load(path)
+    env = oet_gym.parallel_env({"bead_counts": split_counts(n), "backend": "kinematic"})
+    times: list[float] = []
+    for k in range(seeds):
+        observations, infos = env.reset(seed=seed0 + k)
+        if not times:
+            policy.act(observations, infos)  # warm-up: builds the compiled graphs
+        for _ in range(steps):
+            if len(observations) < n or any(
+                int(info["snapshot"].status[info["snapshot"].index(a)]) != 0
+                for a, info in infos.items()
+            ):
+                break
+            t = time.perf_counter()
+            actions = policy.act(observations, infos)
+            times.append(1000 * (time.perf_counter() - t))
+            observations, _, _, _, infos = env.step(actions)
+    env.close()
+    torch.set_num_threads(before)
+    return {
+        "beads": n,
+        "calls": len(times),
+        "best_ms": min(times),
+        "median_ms": float(np.median(times)),
+        "p90_ms": float(np.percentile(times, 90)),
+    }
+
+
 def plot(rows: list[dict], path: Path) -> None:
     """SR, AR and PI against the bead count, one line per (model, shield)."""
     import matplotlib
@@ -216,9 +262,16 @@ def main() -> None:
             print(f"forward pass, {n} synthetic beads, {th} thread(s): " + ", ".join(
                 f"{mode} best {t['best_ms']:.1f} ms, median {t['median_ms']:.1f} ms"
                 for mode, t in by_mode.items()))  # fmt: skip
+    acts = [act_times(path, 25, threads=2)]
+    for a in acts:
+        print(
+            f"policy.act, {a['beads']} beads all active (real states), 2 threads: best "
+            f"{a['best_ms']:.1f} ms, median {a['median_ms']:.1f} ms, p90 {a['p90_ms']:.1f} ms "
+            f"({a['calls']} calls)"
+        )
     if args.json:
         args.json.write_text(
-            json.dumps({"machine": m, "rows": rows, "forward_ms": timing}, indent=2)
+            json.dumps({"machine": m, "rows": rows, "forward_ms": timing, "act_ms": acts}, indent=2)
         )
     if args.plot:
         plot(rows, args.plot)

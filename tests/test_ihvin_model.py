@@ -349,8 +349,9 @@ def test_compiled_branches_give_the_eager_outputs_for_any_bead_count(variant):
 
     model = make_model(variant, seed=4)
     eager = make_model(variant, seed=4)
-    if not model.compile_for_inference(example_beads=3):
+    if not hasattr(torch.jit, "trace"):
         pytest.skip("TorchScript unavailable in this PyTorch")
+    assert model.compile_for_inference(example_beads=3)  # a failure here is a bug
     assert model._inference is not None
     with torch.no_grad():
         for b, n in [(1, 1), (2, 7), (1, 40)]:
@@ -365,3 +366,18 @@ def test_compiled_branches_give_the_eager_outputs_for_any_bead_count(variant):
     model.compile_for_inference()
     model.load_state_dict(make_model(variant, seed=5).state_dict())
     assert model._inference is None
+
+
+@pytest.mark.parametrize("variant", ["ihvin-gat", "vin"])
+def test_folded_hvin_is_the_same_function(variant):
+    from oet_agents.ihvin.model import FoldedHVIN
+
+    model = make_model(variant, seed=6)
+    with torch.no_grad():  # a non-zero reward bias, so the folded bias is exercised
+        for level in model.hvin.levels:
+            level.reward_hidden.bias.uniform_(-1.0, 1.0)
+    folded = FoldedHVIN(model.hvin).eval()
+    maps = scene(1, 9, seed=3)["maps"][0]
+    with torch.no_grad():
+        torch.testing.assert_close(folded(maps), model.hvin(maps), rtol=1e-5, atol=1e-5)
+    assert not any(p.requires_grad for p in folded.parameters())

@@ -90,6 +90,62 @@ class HVIN(nn.Module):
         return q
 
 
+class FoldedHVIN(nn.Module):
+    """The same function as an :class:`HVIN`, rearranged for inference (not trainable).
+
+    Two exact rewrites per level, both of linear maps (zero padding commutes with them):
+
+    * the reward network has no activation between its 3×3 and 1×1 convolutions, so the
+      two fold into one 3×3 convolution with 1 output channel (``W = W_1x1 · W_3x3``,
+      ``b = W_1x1 · b_3x3``): 27 multiply-adds per cell instead of ``27 · reward_hidden``;
+    * the Bellman update ``W * [R, V]`` splits into ``W_R * R + W_V * V``; ``W_R * R`` does
+      not change between iterations, so it is computed once per level and each iteration
+      convolves the value map alone.
+
+    The outputs equal the original's up to float rounding (tested to 1e-5).
+    """
+
+    def __init__(self, hvin: HVIN) -> None:
+        super().__init__()
+        reward_w, reward_b, vr_w, vv_w, iterations = [], [], [], [], []
+        with torch.no_grad():
+            for level in hvin.levels:
+                assert isinstance(level, ValueIterationLevel)
+                hidden, out = level.reward_hidden, level.reward
+                mix = out.weight[:, :, 0, 0]  # (1, reward_hidden)
+                reward_w.append(torch.einsum("oh,hckl->ockl", mix, hidden.weight).clone())
+                bias = hidden.bias if hidden.bias is not None else torch.zeros(mix.shape[1])
+                reward_b.append((mix @ bias).clone())
+                vr_w.append(level.transition.weight[:, 0:1].clone())
+                vv_w.append(level.transition.weight[:, 1:2].clone())
+                iterations.append(level.iterations)
+        self.iterations = iterations
+        self.reward_w = nn.ParameterList(nn.Parameter(w, requires_grad=False) for w in reward_w)
+        self.reward_b = nn.ParameterList(nn.Parameter(b, requires_grad=False) for b in reward_b)
+        self.vr_w = nn.ParameterList(nn.Parameter(w, requires_grad=False) for w in vr_w)
+        self.vv_w = nn.ParameterList(nn.Parameter(w, requires_grad=False) for w in vv_w)
+
+    def forward(self, maps: Tensor) -> Tensor:
+        """Feature 1 of ``maps (M, 3, H, W)``, as :meth:`HVIN.forward`."""
+        pyramid = [maps]
+        for _ in range(len(self.iterations) - 1):
+            pyramid.append(F.max_pool2d(pyramid[-1], 2))
+        value: Tensor | None = None
+        q = maps
+        for k, level_maps in enumerate(reversed(pyramid)):
+            r = F.conv2d(level_maps, self.reward_w[k], self.reward_b[k], padding=1)
+            qr = F.conv2d(r, self.vr_w[k], padding=1)
+            if value is None:
+                q = qr  # V starts at zero on the coarsest level
+            else:
+                value = F.interpolate(value, scale_factor=2.0, mode="nearest")
+                q = qr + F.conv2d(value, self.vv_w[k], padding=1)
+            for _ in range(self.iterations[k] - 1):
+                q = qr + F.conv2d(q.amax(dim=1, keepdim=True), self.vv_w[k], padding=1)
+            value = q.amax(dim=1, keepdim=True)
+        return q
+
+
 # ---------------------------------------------------------------------------- ResNet branch
 class Bottleneck(nn.Module):
     """A ResNet bottleneck block (1×1, 3×3, 1×1; Table I) with GroupNorm.
@@ -291,9 +347,13 @@ class IHVINGAT(nn.Module):
     def compile_for_inference(self, example_beads: int = 4) -> bool:
         """Trace and freeze the per-bead branches for faster inference (same outputs).
 
-        The HVIN and ResNet branches run as ``torch.jit.trace`` graphs, frozen and passed
-        through ``torch.jit.optimize_for_inference``: the 24 value-iteration steps lose
-        their Python overhead and the convolutions keep oneDNN's layout between them.
+        The HVIN and ResNet branches run as frozen ``torch.jit.trace`` graphs (the 24
+        value-iteration steps lose their Python overhead), the HVIN branch first rewritten
+        exactly (:class:`FoldedHVIN`: the linear reward network folded into one
+        convolution, the reward term of the Bellman update computed once per level).
+        ``torch.jit.optimize_for_inference`` (oneDNN layouts) is not applied: with the
+        GroupNorms between the convolutions it converted layouts at every block and was
+        slower on both branches.
         They are used only in eval mode without autograd (``torch.no_grad`` or
         ``inference_mode``); :meth:`train` and :meth:`load_state_dict` drop them, so they
         never run stale weights. Returns False (and stays eager) if tracing fails on this
@@ -309,12 +369,12 @@ class IHVINGAT(nn.Module):
                 warnings.simplefilter("ignore", DeprecationWarning)
                 warnings.simplefilter("ignore", torch.jit.TracerWarning)
                 frozen: list[Any] = []
-                for branch in (self.hvin, self.resnet):
+                fold = FoldedHVIN(self.hvin).eval() if self.hvin is not None else None
+                for branch in (fold, self.resnet):
                     if branch is None:
                         frozen.append(None)
                         continue
-                    traced = torch.jit.freeze(torch.jit.trace(branch, example))
-                    frozen.append(torch.jit.optimize_for_inference(traced))
+                    frozen.append(torch.jit.freeze(torch.jit.trace(branch, example)))
         except (RuntimeError, AttributeError, torch.jit.Error):  # no TorchScript here
             self._inference = None
             return False
