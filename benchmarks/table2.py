@@ -137,7 +137,7 @@ def act_times(
     The whole decision of a step as the env runs it (inputs from the observations, the
     compiled forward pass, the action mask), on the first ``steps`` steps of ``seeds``
     episodes of the default task (kinematic backend, which only changes how the beads move
-    between the timed calls) while no bead has arrived yet; one warm-up call first.
+    between the timed calls) while no bead has arrived yet; three warm-up calls first.
     """
     import torch
 
@@ -151,8 +151,9 @@ def act_times(
     times: list[float] = []
     for k in range(seeds):
         observations, infos = env.reset(seed=seed0 + k)
-        if not times:
-            policy.act(observations, infos)  # warm-up: builds the compiled graphs
+        if not times:  # warm-up: builds the compiled graphs, which TorchScript's
+            for _ in range(3):  # profiling executor then optimises over the next calls
+                policy.act(observations, infos)
         for _ in range(steps):
             if len(observations) < n or any(
                 int(info["snapshot"].status[info["snapshot"].index(a)]) != 0

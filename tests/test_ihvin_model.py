@@ -381,3 +381,17 @@ def test_folded_hvin_is_the_same_function(variant):
     with torch.no_grad():
         torch.testing.assert_close(folded(maps), model.hvin(maps), rtol=1e-5, atol=1e-5)
     assert not any(p.requires_grad for p in folded.parameters())
+
+
+def test_compiled_forward_split_over_threads_gives_the_same_logits():
+    model, eager = make_model(seed=8), make_model(seed=8)
+    assert model.compile_for_inference()
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        inp = scene(1, 25, seed=9)
+        with torch.inference_mode():
+            torch.testing.assert_close(model(**inp), eager(**inp), rtol=1e-5, atol=1e-5)
+        assert torch.get_num_threads() == 2  # restored after the split
+    finally:
+        torch.set_num_threads(before)

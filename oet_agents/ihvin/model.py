@@ -18,6 +18,8 @@ import json
 import os
 import warnings
 import zipfile
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -252,6 +254,45 @@ class GraphAttentionLayer(nn.Module):
 
 
 # ---------------------------------------------------------------------------- the model
+# ---------------------------------------------------------------------------- inference
+#: Fewest beads per thread for which :func:`_per_bead_parallel` splits the batch.
+MIN_BEADS_PER_THREAD = 4
+_pool: ThreadPoolExecutor | None = None
+_pool_size = 0
+
+
+def _one_thread() -> None:
+    torch.set_num_threads(1)
+
+
+def _per_bead_parallel(fn: Callable[[Tensor], Any], maps: Tensor) -> list[Any]:
+    """``fn`` on ``maps`` split over the beads, one chunk per torch thread, at once.
+
+    Each chunk runs single-threaded on its own OS thread (the frozen graphs release the
+    GIL), which on two cores beats two intra-op threads on the whole batch: the per-bead
+    convolutions are small, and intra-op threads synchronise after every one. The result
+    is the same as ``fn(maps)`` on the whole batch (every bead is computed alone; GroupNorm
+    never mixes beads). Falls back to one call when there is one thread or few beads.
+    """
+    global _pool, _pool_size
+    k = min(torch.get_num_threads(), maps.shape[0] // MIN_BEADS_PER_THREAD)
+    if k < 2:
+        return [fn(maps)]
+    if _pool is None or _pool_size != k - 1:
+        if _pool is not None:
+            _pool.shutdown(wait=False)
+        _pool = ThreadPoolExecutor(k - 1, thread_name_prefix="ihvin", initializer=_one_thread)
+        _pool_size = k - 1
+    chunks = maps.tensor_split(k)
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        futures = [_pool.submit(fn, chunk) for chunk in chunks[1:]]
+        return [fn(chunks[0])] + [f.result() for f in futures]
+    finally:
+        torch.set_num_threads(before)
+
+
 class IHVINGAT(nn.Module):
     """IHVIN-GAT and its ablations (``config.variant``); see the module docstring.
 
@@ -408,15 +449,19 @@ class IHVINGAT(nn.Module):
         c = self.config
         fast = self._inference is not None and not self.training and not torch.is_grad_enabled()
         hvin, resnet = self._inference if fast and self._inference else (self.hvin, self.resnet)
-        q = hvin(maps)
-        h, w = q.shape[-2:]
+        h, w = maps.shape[-2:]
         r0, c0 = h // 2, w // 2
-        if c.uses_graph:
-            local = q[:, :, r0 - 1 : r0 + 2, c0 - 1 : c0 + 2].flatten(1)
-        else:
-            local = q[:, :, r0, c0]
+        patch = (slice(r0 - 1, r0 + 2), slice(c0 - 1, c0 + 2)) if c.uses_graph else (r0, c0)
+
+        def branches(x: Tensor) -> tuple[Tensor, Tensor | None]:
+            q = hvin(x)[:, :, patch[0], patch[1]]
+            return q.flatten(1), (resnet(x) if resnet is not None else None)
+
+        parts = _per_bead_parallel(branches, maps) if fast else [branches(maps)]
+        local = torch.cat([p[0] for p in parts])
         if resnet is not None and self.feature2_proj is not None:
-            local = torch.cat([local, self.feature2_proj(resnet(maps))], dim=1)
+            feature2 = torch.cat([p[1] for p in parts if p[1] is not None])
+            local = torch.cat([local, self.feature2_proj(feature2)], dim=1)
         out = self.fusion(local)
         return F.relu(out) if c.uses_graph else out
 
