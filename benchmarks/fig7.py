@@ -111,16 +111,22 @@ def plot(out: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(2, 3, figsize=(12, 6.6))
-    for label, hist in out["single_history"].items():
+    # Without single-target runs the top row shows the multi-bead training curves.
+    curves = out["single_history"] or out.get("multi_history", {})
+    for label, hist in curves.items():
         epochs = [r["epoch"] for r in hist]
         axes[0, 0].plot(epochs, [100 * r["val_accuracy"] for r in hist], marker="o", label=label)
         axes[0, 1].plot(epochs, [100 * r["val_success"] for r in hist], marker="o", label=label)
+        if not out["single_history"]:
+            axes[0, 2].plot(epochs, [r["val_loss"] for r in hist], marker="o", label=label)
     axes[0, 0].set(xlabel="epoch", ylabel="validation AR %", title="(a) accuracy rate")
     axes[0, 1].set(xlabel="epoch", ylabel="validation SR %", title="(b) success rate")
     singles = out["single"]
     if singles:
         axes[0, 2].bar([r["model"] for r in singles], [100 * (r["PI"] or 0) for r in singles])
-    axes[0, 2].set(ylabel="PI % (held-out seeds)", title="(c) path increase")
+        axes[0, 2].set(ylabel="PI % (held-out seeds)", title="(c) path increase")
+    else:
+        axes[0, 2].set(xlabel="epoch", ylabel="validation loss", title="validation loss")
     for metric, ax, name in zip(("AR", "SR", "PI"), axes[1], "efg", strict=True):
         for label in dict.fromkeys(r["model"] for r in out["multi"]):
             sel = [r for r in out["multi"] if r["model"] == label]
@@ -159,11 +165,19 @@ def main() -> None:
     print(f"single-target task {json.dumps(args.single_task)}")
     print(f"multi-bead task {json.dumps(args.multi_task)}, beads {args.beads}")
 
-    out: dict[str, Any] = {"machine": m, "single_history": {}, "single": [], "multi": []}
+    out: dict[str, Any] = {
+        "machine": m,
+        "single_history": {},
+        "multi_history": {},
+        "single": [],
+        "multi": [],
+    }
     for label, run in singles + multis:
         hist = history(run)
         if (label, run) in singles:
             out["single_history"][label] = hist
+        else:
+            out["multi_history"][label] = hist
         print(f"training curve of {label} ({run}): epoch, val AR %, val SR %")
         for r in hist:
             print(f"  {r['epoch']:3d} {_pct(r.get('val_accuracy')):>6s} "

@@ -90,12 +90,15 @@ def forward_times(
 ) -> dict:
     """Forward time (ms, best and median of ``repeats``) on synthetic scenes, per bead count.
 
-    Two copies of the model run alternately, call by call, so both see the same machine
-    load: ``"eager"`` (plain PyTorch) and ``"jit"`` (the per-bead branches traced and
-    frozen, :meth:`IHVINGAT.compile_for_inference`, what :class:`IHVINGATPolicy` runs).
+    The modes run alternately, call by call, so all see the same machine load: ``"eager"``
+    (plain PyTorch), ``"jit-batch"`` (the per-bead branches as frozen TorchScript graphs,
+    :meth:`IHVINGAT.compile_for_inference`, on the whole batch with ``threads`` intra-op
+    threads) and ``"jit"`` (the same graphs with the beads split over the threads, one
+    single-threaded chunk each: what :class:`IHVINGATPolicy` runs).
     """
     import torch
 
+    import oet_agents.ihvin.model as ihvin_model
     from oet_agents.ihvin import IHVINGAT
 
     before = torch.get_num_threads()
@@ -103,6 +106,8 @@ def forward_times(
     eager = IHVINGAT.load(path).eval()
     jit = IHVINGAT.load(path)
     jit.compile_for_inference()
+    split = ihvin_model.MIN_BEADS_PER_THREAD
+    modes = (("eager", eager, split), ("jit-batch", jit, 1 << 30), ("jit", jit, split))
     h, w = eager.config.grid_shape
     gen = torch.Generator().manual_seed(0)
     out: dict = {}
@@ -113,14 +118,16 @@ def forward_times(
             "types": torch.randint(0, eager.config.n_types, (1, n), generator=gen),
             "safe_distances": torch.full((eager.config.n_types,) * 2, 3.0),
         }
-        times: dict[str, list[float]] = {"eager": [], "jit": []}
+        times: dict[str, list[float]] = {name: [] for name, _, _ in modes}
         with torch.inference_mode():
             for i in range(repeats + 3):
-                for name, model in (("eager", eager), ("jit", jit)):
+                for name, model, min_beads in modes:
+                    ihvin_model.MIN_BEADS_PER_THREAD = min_beads
                     t = time.perf_counter()
                     model(**inputs)
                     if i >= 3:
                         times[name].append(1000 * (time.perf_counter() - t))
+        ihvin_model.MIN_BEADS_PER_THREAD = split
         out[n] = {
             name: {"best_ms": min(ts), "median_ms": float(np.median(ts))}
             for name, ts in times.items()
