@@ -258,7 +258,7 @@ class GraphAttentionLayer(nn.Module):
 #: Fewest beads per thread for which :func:`_per_bead_parallel` splits the batch.
 MIN_BEADS_PER_THREAD = 4
 _pool: ThreadPoolExecutor | None = None
-_pool_size = 0
+_pool_key = (0, 0)  # (process id, workers): a forked child has none of the parent's threads
 
 
 def _one_thread() -> None:
@@ -274,15 +274,15 @@ def _per_bead_parallel(fn: Callable[[Tensor], Any], maps: Tensor) -> list[Any]:
     is the same as ``fn(maps)`` on the whole batch (every bead is computed alone; GroupNorm
     never mixes beads). Falls back to one call when there is one thread or few beads.
     """
-    global _pool, _pool_size
+    global _pool, _pool_key
     k = min(torch.get_num_threads(), maps.shape[0] // MIN_BEADS_PER_THREAD)
     if k < 2:
         return [fn(maps)]
-    if _pool is None or _pool_size != k - 1:
-        if _pool is not None:
+    if _pool is None or _pool_key != (os.getpid(), k - 1):
+        if _pool is not None and _pool_key[0] == os.getpid():
             _pool.shutdown(wait=False)
         _pool = ThreadPoolExecutor(k - 1, thread_name_prefix="ihvin", initializer=_one_thread)
-        _pool_size = k - 1
+        _pool_key = (os.getpid(), k - 1)
     chunks = maps.tensor_split(k)
     before = torch.get_num_threads()
     torch.set_num_threads(1)
