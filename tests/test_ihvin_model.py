@@ -395,4 +395,3 @@ def test_compiled_forward_split_over_threads_gives_the_same_logits():
         assert torch.get_num_threads() == 2  # restored after the split
     finally:
         torch.set_num_threads(before)
-
