@@ -92,7 +92,8 @@ class IHVINGATPolicy:
             return actions
         if self.jit and self.model._inference is None:
             self.jit = self.model.compile_for_inference()  # False: stay eager from now on
-        self.model.eval()
+        if self.model.training:  # eval() walks every submodule, a cost on every step
+            self.model.eval()
         inputs = inputs_from_env({a: observations[a] for a in active}, infos)
         logits = self.model(**inputs)[0]
         masks = np.stack(
