@@ -253,7 +253,6 @@ class GraphAttentionLayer(nn.Module):
         return F.relu(out)
 
 
-# ---------------------------------------------------------------------------- the model
 # ---------------------------------------------------------------------------- inference
 #: Fewest beads per thread for which :func:`_per_bead_parallel` splits the batch.
 MIN_BEADS_PER_THREAD = 4
@@ -265,8 +264,10 @@ def _one_thread() -> None:
     torch.set_num_threads(1)
 
 
-def _per_bead_parallel(fn: Callable[[Tensor], Any], maps: Tensor) -> list[Any]:
-    """``fn`` on ``maps`` split over the beads, one chunk per torch thread, at once.
+def _per_bead_parallel(
+    fn: Callable[[Tensor], tuple[Tensor | None, ...]], maps: Tensor
+) -> tuple[Tensor | None, ...]:
+    """``fn(maps)``, computed on the beads split into one chunk per torch thread, at once.
 
     Each chunk runs single-threaded on its own OS thread (the frozen graphs release the
     GIL), which on two cores beats two intra-op threads on the whole batch: the per-bead
@@ -277,7 +278,7 @@ def _per_bead_parallel(fn: Callable[[Tensor], Any], maps: Tensor) -> list[Any]:
     global _pool, _pool_key
     k = min(torch.get_num_threads(), maps.shape[0] // MIN_BEADS_PER_THREAD)
     if k < 2:
-        return [fn(maps)]
+        return fn(maps)
     if _pool is None or _pool_key != (os.getpid(), k - 1):
         if _pool is not None and _pool_key[0] == os.getpid():
             _pool.shutdown(wait=False)
@@ -288,11 +289,13 @@ def _per_bead_parallel(fn: Callable[[Tensor], Any], maps: Tensor) -> list[Any]:
     torch.set_num_threads(1)
     try:
         futures = [_pool.submit(fn, chunk) for chunk in chunks[1:]]
-        return [fn(chunks[0])] + [f.result() for f in futures]
+        parts = [fn(chunks[0])] + [f.result() for f in futures]
     finally:
         torch.set_num_threads(before)
+    return tuple(None if o[0] is None else torch.cat(o) for o in zip(*parts, strict=True))
 
 
+# ---------------------------------------------------------------------------- the model
 class IHVINGAT(nn.Module):
     """IHVIN-GAT and its ablations (``config.variant``); see the module docstring.
 
@@ -410,8 +413,7 @@ class IHVINGAT(nn.Module):
                 warnings.simplefilter("ignore", DeprecationWarning)
                 warnings.simplefilter("ignore", torch.jit.TracerWarning)
                 frozen: list[Any] = []
-                fold = FoldedHVIN(self.hvin).eval() if self.hvin is not None else None
-                for branch in (fold, self.resnet):
+                for branch in (FoldedHVIN(self.hvin).eval(), self.resnet):
                     if branch is None:
                         frozen.append(None)
                         continue
@@ -457,10 +459,9 @@ class IHVINGAT(nn.Module):
             q = hvin(x)[:, :, patch[0], patch[1]]
             return q.flatten(1), (resnet(x) if resnet is not None else None)
 
-        parts = _per_bead_parallel(branches, maps) if fast else [branches(maps)]
-        local = torch.cat([p[0] for p in parts])
-        if resnet is not None and self.feature2_proj is not None:
-            feature2 = torch.cat([p[1] for p in parts if p[1] is not None])
+        local, feature2 = _per_bead_parallel(branches, maps) if fast else branches(maps)
+        assert local is not None
+        if feature2 is not None and self.feature2_proj is not None:
             local = torch.cat([local, self.feature2_proj(feature2)], dim=1)
         out = self.fusion(local)
         return F.relu(out) if c.uses_graph else out

@@ -56,6 +56,7 @@ from oet_gym.actions import (
     dihedral_action_permutations,
     transform_grid,
 )
+from oet_gym.safe_distance import min_distance_during_moves
 
 __all__ = [
     "Scene",
@@ -352,16 +353,15 @@ def scene_targets(scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ties[:, 0] = False
     ties &= ((labels != 0) & ~on_edge)[:, None]
 
-    # Closest approach of bead j's move a and bead k's expert move.
+    # Closest approach of bead j's move a and bead k's expert move: (A, 9, A).
     pos = s.positions.astype(np.float64)
-    r0 = pos[:, None, None, :] - pos[None, None, :, :]  # (A, 1, A, 2): j - k
-    v = delta[None, :, None, :] - delta[labels][None, None, :, :]  # (1, 9, A, 2)
-    vv = (v * v).sum(axis=-1)
-    t = np.clip(-(r0 * v).sum(axis=-1) / np.where(vv > 0, vv, 1.0), 0.0, 1.0)
-    c = r0 + t[..., None] * v
+    mine, theirs = pos[:, None, None, :], pos[None, None, :, :]
+    gap = min_distance_during_moves(
+        mine, mine + delta[None, :, None, :], theirs, theirs + delta[labels][None, None]
+    )
     limit = s.rs[types[:, None], types[None, :]].astype(np.float64)  # (A, A)
-    inside = (r0[:, 0] ** 2).sum(axis=-1) < limit**2
-    close = ((c * c).sum(axis=-1) < limit[:, None, :] ** 2) & ~inside[:, None, :]
+    inside = np.linalg.norm(pos[:, None] - pos[None], axis=-1) < limit
+    close = (gap < limit[:, None, :]) & ~inside[:, None, :]
     close[idx, :, idx] = False
     unsafe = close.any(axis=-1)
 
@@ -385,20 +385,29 @@ def collate_targets(scenes: Sequence[Scene], n: int) -> tuple[Tensor, Tensor, Te
 
 
 # ---------------------------------------------------------------------- loss
+def _plain(targets: str, unsafe_weight: float, mask_logits: bool) -> bool:
+    """True when the objective is the plain cross-entropy (no target sets needed)."""
+    return targets == "expert" and unsafe_weight == 0 and not mask_logits
+
+
 def _objective(
     logits: Tensor,
     labels: Tensor,
-    scenes: Sequence[Scene],
+    sets: tuple[Tensor, Tensor, Tensor] | None,
     targets: str,
     unsafe_weight: float,
     mask_logits: bool,
     reduction: str = "mean",
 ) -> Tensor:
+    """The training loss per :class:`TrainConfig` (``reduction`` over the real beads).
+
+    ``sets`` is :func:`collate_targets` of the batch; None only for the plain cross-entropy.
+    """
     real = labels != IGNORE
-    if targets == "expert" and unsafe_weight == 0 and not mask_logits:
-        loss = F.cross_entropy(logits[real], labels[real], reduction=reduction)
-        return loss
-    allowed, unsafe, movable = collate_targets(scenes, logits.shape[1])
+    if _plain(targets, unsafe_weight, mask_logits):
+        return F.cross_entropy(logits[real], labels[real], reduction=reduction)
+    assert sets is not None
+    allowed, unsafe, movable = sets
     if targets == "expert":
         allowed = F.one_hot(labels.clamp(min=0), logits.shape[-1]).bool() & real[..., None]
     if mask_logits:  # the target set stays allowed: the expert may follow a bead
@@ -425,7 +434,9 @@ def batch_loss(
     """
     inputs, labels = collate(scenes)
     logits = model(**inputs)
-    loss = _objective(logits, labels, scenes, targets, unsafe_weight, mask_logits)
+    plain = _plain(targets, unsafe_weight, mask_logits)
+    sets = None if plain else collate_targets(scenes, logits.shape[1])
+    loss = _objective(logits, labels, sets, targets, unsafe_weight, mask_logits)
     return loss, int((labels != IGNORE).sum())
 
 
@@ -458,11 +469,12 @@ def validation_metrics(
         inputs, labels = collate(batch)
         logits = model(**inputs)
         real = labels != IGNORE
+        sets = collate_targets(batch, logits.shape[1])
         sums["loss"] += float(
-            _objective(logits, labels, batch, targets, unsafe_weight, mask_logits, "sum")
+            _objective(logits, labels, sets, targets, unsafe_weight, mask_logits, "sum")
         )
         sums["accuracy"] += int((logits.argmax(dim=-1) == labels)[real].sum())
-        allowed, unsafe, movable = collate_targets(batch, logits.shape[1])
+        allowed, unsafe, movable = sets
         greedy = logits.masked_fill(~movable, float("-inf")).argmax(dim=-1, keepdim=True)
         sums["masked_accuracy"] += int((greedy[..., 0] == labels)[real].sum())
         sums["set_accuracy"] += int(allowed.gather(-1, greedy)[..., 0][real].sum())
