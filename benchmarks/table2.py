@@ -4,13 +4,16 @@ For every bead count ``n`` (split over the three types as evenly as possible) th
 plays ``--episodes`` held-out seeds (``--seed0 .. --seed0 + N - 1``; the data set's cases use
 63-bit seeds drawn from ``SeedSequence``, so these never coincide) of the default task on
 the chosen backend, with the CBS expert rolled out on the same seeds for PI and asked at
-every step of the policy's rollout for AR (``oet_agents.evaluate``). Each row is run twice:
-the raw policy, and the policy behind the Algorithm 1 shield (unsafe actions replaced by
-the expert's; the share of replaced actions is printed).
+every step of the policy's rollout for AR (``oet_agents.evaluate``). Each row is run three
+times: the raw policy (every bead its most likely allowed move, the paper's "without the
+safety check"), the same logits with the safe decoding and stall rule of
+``IHVINGATPolicy(decode="safe")`` (no expert; the share of moves that differ from the
+argmax is printed), and the policy behind the Algorithm 1 shield (unsafe actions replaced
+by the expert's; the share of replaced actions is printed).
 
     python benchmarks/table2.py [--model PATH] [--episodes 20] [--beads 13,15,...,25]
-        [--backend physics] [--workers 2] [--no-raw | --no-shield] [--json out.json]
-        [--plot docs/img/table2.png] [--models LABEL=PATH ...]
+        [--backend physics] [--workers 2] [--no-raw] [--no-safe] [--no-shield]
+        [--json out.json] [--plot docs/img/table2.png] [--models LABEL=PATH ...]
 
 ``--models`` evaluates further checkpoints (the ablations of Fig. 7e-g: ``oet train --model
 '{"variant": "ihvin-gat-noweights"}'`` and ``hvin-gat-noweights``; with ``--beads 1`` the
@@ -55,10 +58,13 @@ def _pct(x: float | None) -> str:
     return "–" if x is None or np.isnan(x) else f"{100 * x:.1f}"
 
 
-def run_row(label: str, path: str, n: int, shield: bool, args: argparse.Namespace) -> dict:
-    """Evaluate one (model, bead count, shield) cell."""
+def run_row(
+    label: str, path: str, n: int, shield: bool, args: argparse.Namespace, decode: str = "argmax"
+) -> dict:
+    """Evaluate one (model, bead count, decoding, shield) cell."""
     config: dict[str, Any] = {"bead_counts": split_counts(n), "backend": args.backend}
-    policy = ("ihvin-gat", {"path": path, "shield": shield, "expert": args.expert})
+    kwargs = {"path": path, "shield": shield, "expert": args.expert, "decode": decode}
+    policy = ("ihvin-gat", kwargs)
     seeds = list(range(args.seed0, args.seed0 + args.episodes))
     t0 = time.perf_counter()
     result = evaluate(
@@ -76,6 +82,7 @@ def run_row(label: str, path: str, n: int, shield: bool, args: argparse.Namespac
         "beads": n,
         "counts": split_counts(n),
         "shield": shield,
+        "decode": decode,
         "episodes": len(seeds),
         **metric_row(result),
         "shield_rate": replaced / total if total else None,
@@ -137,7 +144,13 @@ def forward_times(
 
 
 def act_times(
-    path: str, n: int = 25, seeds: int = 20, steps: int = 3, threads: int = 2, seed0: int = 10_000
+    path: str,
+    n: int = 25,
+    seeds: int = 20,
+    steps: int = 3,
+    threads: int = 2,
+    seed0: int = 10_000,
+    decode: str = "argmax",
 ) -> dict:
     """``IHVINGATPolicy.act`` time (ms) on real task states with all ``n`` beads active.
 
@@ -153,7 +166,7 @@ def act_times(
 
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
-    policy = IHVINGATPolicy.load(path)
+    policy = IHVINGATPolicy.load(path, decode=decode)
     env = oet_gym.parallel_env({"bead_counts": split_counts(n), "backend": "kinematic"})
     times: list[float] = []
     for k in range(seeds):
@@ -175,6 +188,7 @@ def act_times(
     torch.set_num_threads(before)
     return {
         "beads": n,
+        "decode": decode,
         "calls": len(times),
         "best_ms": min(times),
         "median_ms": float(np.median(times)),
@@ -183,23 +197,28 @@ def act_times(
 
 
 def plot(rows: list[dict], path: Path) -> None:
-    """SR, AR and PI against the bead count, one line per (model, shield)."""
+    """SR, AR and PI against the bead count, one line per (model, decoding, shield)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
-    keys = sorted({(r["model"], r["shield"]) for r in rows})
+    keys = sorted({(r["model"], r.get("decode", "argmax"), r["shield"]) for r in rows})
     for metric, ax, scale in zip(("AR", "SR", "PI"), axes, (100, 100, 100), strict=True):
         beads = sorted(PAPER)
         paper = [PAPER[b][("AR", "SR", "PI").index(metric)] for b in beads]
         ax.plot(beads, paper, "k--", marker="o", label="paper (Table II)")
-        for model, shield in keys:
-            sel = [r for r in rows if r["model"] == model and r["shield"] == shield]
+        for model, decode, shield in keys:
+            sel = [
+                r
+                for r in rows
+                if (r["model"], r.get("decode", "argmax"), r["shield"]) == (model, decode, shield)
+            ]
             xs = [r["beads"] for r in sel]
             ys = [np.nan if r[metric] is None else scale * r[metric] for r in sel]
-            ax.plot(xs, ys, marker="s", label=f"{model}{' + shield' if shield else ''}")
+            name = model + (" safe decoding" if decode == "safe" else "")
+            ax.plot(xs, ys, marker="s", label=name + (" + shield" if shield else ""))
         ax.set_xlabel("beads")
         ax.set_ylabel(f"{metric} (%)")
         ax.grid(alpha=0.3)
@@ -221,8 +240,9 @@ def main() -> None:
     parser.add_argument("--backend", default="physics", choices=["physics", "kinematic"])
     parser.add_argument("--expert", default="cbs")
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--no-raw", action="store_true", help="only the shielded rows")
-    parser.add_argument("--no-shield", action="store_true", help="only the raw rows")
+    parser.add_argument("--no-raw", action="store_true", help="skip the raw (argmax) rows")
+    parser.add_argument("--no-safe", action="store_true", help="skip the safe-decoding rows")
+    parser.add_argument("--no-shield", action="store_true", help="skip the shielded rows")
     parser.add_argument("--models", nargs="*", default=[], metavar="LABEL=PATH")
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--plot", type=Path, default=None)
@@ -237,30 +257,33 @@ def main() -> None:
         f"{args.seed0 + args.episodes - 1}, expert {args.expert}, workers {args.workers}"
     )
     print(
-        f"{'model':22s} {'beads':>5s} {'shield':>6s} {'AR %':>6s} {'SR %':>6s} {'PI %':>6s} "
+        f"{'model':22s} {'beads':>5s} {'mode':>6s} {'AR %':>6s} {'SR %':>6s} {'PI %':>6s} "
         f"{'esc.':>4s} {'coll.':>5s} {'expert SR':>9s} {'repl. %':>7s} {'dec. ms':>7s} "
         f"{'paper AR/SR/PI':>16s} {'wall s':>7s}"
     )
     cells = []
     for n in beads:
         if not args.no_raw:
-            cells.append(("ihvin-gat", path, n, False))
+            cells.append(("ihvin-gat", path, n, False, "argmax"))
+        if not args.no_safe:
+            cells.append(("ihvin-gat", path, n, False, "safe"))
         if not args.no_shield:
-            cells.append(("ihvin-gat", path, n, True))
+            cells.append(("ihvin-gat", path, n, True, "argmax"))
         for spec in args.models:
             label, _, p = spec.partition("=")
-            cells.append((label, p, n, False))
+            cells.append((label, p, n, False, "argmax"))
     rows = []
-    for label, p, n, shield in [] if args.timing_only else cells:
-        row = run_row(label, p, n, shield, args)
+    for label, p, n, shield, decode in [] if args.timing_only else cells:
+        row = run_row(label, p, n, shield, args, decode)
         rows.append(row)
         paper = "/".join(f"{v:g}" for v in PAPER[n]) if n in PAPER else "–"
         rate = row["shield_rate"]
+        mode = "shield" if shield else ("safe" if decode == "safe" else "raw")
         print(
-            f"{label:22s} {n:5d} {'yes' if shield else 'no':>6s} {_pct(row['AR']):>6s} "
+            f"{label:22s} {n:5d} {mode:>6s} {_pct(row['AR']):>6s} "
             f"{_pct(row['SR']):>6s} {_pct(row['PI']):>6s} {row['escapes']:4d} "
             f"{row['collisions']:5d} {_pct(row['expert_SR']):>9s} "
-            f"{_pct(rate) if shield else '–':>7s} {row['decision_median_ms']:7.1f} "
+            f"{_pct(rate) if mode != 'raw' else '–':>7s} {row['decision_median_ms']:7.1f} "
             f"{paper:>16s} {row['wall_s']:7.0f}",
             flush=True,
         )
@@ -270,10 +293,11 @@ def main() -> None:
             print(f"forward pass, {n} synthetic beads, {th} thread(s): " + ", ".join(
                 f"{mode} best {t['best_ms']:.1f} ms, median {t['median_ms']:.1f} ms"
                 for mode, t in by_mode.items()))  # fmt: skip
-    acts = [act_times(path, 25, threads=2)]
+    acts = [act_times(path, 25, threads=2, decode=d) for d in ("argmax", "safe")]
     for a in acts:
         print(
-            f"policy.act, {a['beads']} beads all active (real states), 2 threads: best "
+            f"policy.act ({a['decode']}), {a['beads']} beads all active (real states), "
+            f"2 threads: best "
             f"{a['best_ms']:.1f} ms, median {a['median_ms']:.1f} ms, p90 {a['p90_ms']:.1f} ms "
             f"({a['calls']} calls)"
         )

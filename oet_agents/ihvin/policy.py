@@ -2,8 +2,12 @@
 
 ``IHVINGATPolicy(model).act(observations, infos)`` runs one forward pass over the active
 beads of the step (the same nodes as a training sample: beads the snapshot marks active)
-and picks, per bead, the most likely action among those its action mask allows. Beads that
-are no longer active (the parallel env hands over their final observation) get STOP.
+and picks, per bead, the most likely action among those its action mask allows
+(``decode="argmax"``, the paper's raw policy), or a joint move that keeps the safe
+distances between moving beads, built from the same logits bead by bead
+(``decode="safe"``, :func:`oet_agents.ihvin.decode.safe_decode`; no expert involved).
+Beads that are no longer active (the parallel env hands over their final observation) get
+STOP.
 """
 
 from __future__ import annotations
@@ -25,6 +29,9 @@ from oet_gym.types import AgentID
 __all__ = ["IHVINGATPolicy", "make_ihvin_gat", "shipped_checkpoint", "shipped_model_card"]
 
 _ACTIVE = 0
+
+#: The decodings :class:`IHVINGATPolicy` offers.
+DECODES = ("argmax", "safe")
 
 #: File name (in ``oet_agents/checkpoints/``) of the checkpoint that ships with the package.
 SHIPPED = "ihvin-gat-18.pt"
@@ -50,9 +57,24 @@ def shipped_model_card() -> dict[str, Any]:
 
 
 class IHVINGATPolicy:
-    """Greedy (argmax over the masked logits) decentralised policy of a trained model."""
+    """Decentralised policy of a trained model: greedy, or with conflict-free decoding.
 
-    def __init__(self, model: IHVINGAT, jit: bool = True) -> None:
+    Attributes:
+        actions_total: Actions chosen for active beads since the last :meth:`reset`.
+        actions_replaced: Of those, how many differ from the bead's masked argmax
+            (always 0 with ``decode="argmax"``).
+    """
+
+    def __init__(
+        self,
+        model: IHVINGAT,
+        jit: bool = True,
+        decode: str = "argmax",
+        margin_um: float = 1.0,
+        order: str = "confidence",
+        stall_patience: int | None = 5,
+        stall_noise: float = 1.0,
+    ) -> None:
         """Wrap ``model`` (put in eval mode; it is not copied).
 
         Args:
@@ -61,17 +83,89 @@ class IHVINGATPolicy:
                 (:meth:`IHVINGAT.compile_for_inference`, same actions, about 1.5 times
                 faster on CPU; built at the first :meth:`act`, so a pickled policy
                 rebuilds them in its worker process).
+            decode: ``"argmax"``: every bead its most likely allowed move. ``"safe"``:
+                :func:`~oet_agents.ihvin.decode.safe_decode` (the most likely moves that
+                keep r_s + ``margin_um`` between the beads, chosen in ``order``).
+            margin_um: The safe decoding's margin on r_s between active beads (1 µm, the
+                experts' planning margin).
+            order: The safe decoding's priority order (``"confidence"`` or ``"distance"``).
+            stall_patience: With ``decode="safe"``: a bead whose Chebyshev distance to its
+                goal has not fallen below its best for ``stall_patience`` steps is stalled
+                (a wall of arrived beads the model walks into, two beads that keep giving
+                way to each other in a corridor); while it is, its moves are ordered by
+                :func:`~oet_agents.ihvin.decode.detour_scores` (along its shortest path
+                around the static obstacles, with ``stall_noise``) instead of the logits,
+                and still kept safe. None: never.
+            stall_noise: Scale of the Gumbel noise on a stalled bead's detour scores (in
+                cells of path; seeded by :meth:`reset`): it breaks the symmetry of two
+                stalled beads that would otherwise swap back and forth.
+
+        Raises:
+            ValueError: for an unknown ``decode`` or ``order``, a negative margin or
+                noise, or a ``stall_patience`` that is not a positive int or None.
         """
+        from oet_agents.ihvin.decode import ORDERS
+
+        if decode not in DECODES:
+            raise ValueError(f"IHVINGATPolicy: decode must be one of {DECODES}, got {decode!r}")
+        if order not in ORDERS:
+            raise ValueError(f"IHVINGATPolicy: order must be one of {ORDERS}, got {order!r}")
+        if not margin_um >= 0:
+            raise ValueError(f"IHVINGATPolicy: margin_um must be >= 0, got {margin_um!r}")
+        if stall_patience is not None and (
+            not isinstance(stall_patience, int) or stall_patience < 1
+        ):
+            raise ValueError(f"IHVINGATPolicy: stall_patience must be a positive int or "
+                             f"None, got {stall_patience!r}")  # fmt: skip
         self.model = model.eval()
         self.jit = jit  # set to False if compiling fails on this platform
+        self.decode = decode
+        self.margin_um = float(margin_um)
+        self.order = order
+        if not stall_noise >= 0:
+            raise ValueError(f"IHVINGATPolicy: stall_noise must be >= 0, got {stall_noise!r}")
+        self.stall_patience = stall_patience
+        self.stall_noise = float(stall_noise)
+        self.reset()
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> IHVINGATPolicy:
-        """The policy of a checkpoint written by :meth:`IHVINGAT.save`."""
-        return cls(IHVINGAT.load(path))
+    def load(cls, path: str | os.PathLike[str], **kwargs: Any) -> IHVINGATPolicy:
+        """The policy of a checkpoint written by :meth:`IHVINGAT.save`.
+
+        ``kwargs`` are the constructor's (``decode``, ``stall_patience``, ...).
+        """
+        return cls(IHVINGAT.load(path), **kwargs)
 
     def reset(self, seed: int | None = None) -> None:
-        """No episode state; the policy is deterministic."""
+        """Reset the counters and the stall watch; ``seed`` seeds the stall noise."""
+        self.actions_total = self.actions_replaced = 0
+        self._best: dict[AgentID, tuple[int, int, tuple[int, int]]] = {}
+        self._rng = np.random.default_rng(seed)
+
+    def _stalled(self, snapshot: Any, agents: list[AgentID]) -> np.ndarray:
+        """Per agent: no new best distance to its goal for ``stall_patience`` steps."""
+        out = np.zeros(len(agents), dtype=bool)
+        if self.stall_patience is None:
+            return out
+        for k, a in enumerate(agents):
+            i = snapshot.index(a)
+            goal = (int(snapshot.goals[i][0]), int(snapshot.goals[i][1]))
+            dist = int(np.abs(snapshot.cells[i] - snapshot.goals[i]).max())
+            best = self._best.get(a)
+            if best is None or best[2] != goal or dist < best[0]:
+                self._best[a] = (dist, snapshot.step, goal)  # new goal or progress
+            else:
+                out[k] = snapshot.step - best[1] >= self.stall_patience
+        return out
+
+    def stats(self) -> dict[str, float]:
+        """The counters as a dict (``oet_agents.evaluate`` stores it per episode)."""
+        total, replaced = self.actions_total, self.actions_replaced
+        return {
+            "actions_total": total,
+            "actions_replaced": replaced,
+            "replace_rate": replaced / total if total else 0.0,
+        }
 
     @torch.no_grad()
     def act(
@@ -105,8 +199,30 @@ class IHVINGATPolicy:
         allowed = torch.from_numpy(masks.astype(bool))
         allowed[:, 0] = True  # STOP is always allowed
         logits = logits.masked_fill(~allowed, float("-inf"))
-        for a, action in zip(active, logits.argmax(dim=-1).tolist(), strict=True):
-            actions[a] = int(action)
+        greedy = dict(zip(active, logits.argmax(dim=-1).tolist(), strict=True))
+        chosen = greedy
+        if self.decode == "safe":
+            from oet_agents.ihvin.decode import detour_scores, safe_decode
+            from oet_agents.mapf import MAPFProblem
+
+            free = MAPFProblem.from_snapshot(snapshot, agents=[]).free
+            scores = logits.numpy().astype(np.float64)
+            stalled = self._stalled(snapshot, active)
+            if stalled.any():
+                scores[stalled] = detour_scores(
+                    snapshot,
+                    [a for a, s in zip(active, stalled, strict=True) if s],
+                    scores[stalled],
+                    free,
+                    rng=self._rng,
+                    noise=self.stall_noise,
+                )
+            chosen = safe_decode(
+                snapshot, active, scores, free, margin_um=self.margin_um, order=self.order
+            )
+        self.actions_total += len(active)
+        self.actions_replaced += sum(chosen[a] != greedy[a] for a in active)
+        actions.update({a: int(v) for a, v in chosen.items()})
         return actions
 
 
@@ -114,6 +230,10 @@ def make_ihvin_gat(
     path: str | os.PathLike[str] | None = None,
     shield: bool = False,
     expert: str = "cbs",
+    decode: str = "argmax",
+    order: str = "confidence",
+    stall_patience: int | None = 5,
+    stall_noise: float = 1.0,
     **expert_kwargs: Any,
 ) -> Any:
     """``make_policy("ihvin-gat", path=..., shield=...)``: a trained checkpoint's policy.
@@ -124,6 +244,10 @@ def make_ihvin_gat(
             trained on the paper's 18-bead data set; its card: :func:`shipped_model_card`).
         shield: Wrap the policy in the Algorithm 1 shield
             (:class:`oet_agents.shield.ShieldedPolicy`) with ``expert`` as the repair.
+        decode: ``"argmax"`` or ``"safe"`` (:class:`IHVINGATPolicy`).
+        order: The safe decoding's priority order (:class:`IHVINGATPolicy`).
+        stall_patience: The safe decoding's stall rule (:class:`IHVINGATPolicy`).
+        stall_noise: The safe decoding's stall noise (:class:`IHVINGATPolicy`).
         expert: The shield's expert.
         **expert_kwargs: Passed to the expert.
 
@@ -131,7 +255,13 @@ def make_ihvin_gat(
         oet_agents.ihvin.model.CheckpointError: for a file that is not a loadable checkpoint
             of this architecture (the message names the mismatch).
     """
-    policy = IHVINGATPolicy.load(shipped_checkpoint() if path is None else path)
+    policy = IHVINGATPolicy.load(
+        shipped_checkpoint() if path is None else path,
+        decode=decode,
+        order=order,
+        stall_patience=stall_patience,
+        stall_noise=stall_noise,
+    )
     if not shield:
         return policy
     from oet_agents.shield import ShieldedPolicy

@@ -1,0 +1,207 @@
+"""Conflict-free decoding of a step's per-bead action distributions, without an expert.
+
+The model gives every active bead a distribution over the nine moves; the greedy policy
+takes each bead's most likely move on its own, so two beads that both move can break
+their safe distance r_s between them (the action mask only knows where the other beads
+*stand*). :func:`safe_decode` picks the joint move bead by bead instead, in a fixed
+priority order, each bead taking its most likely move that keeps r_s (plus the planning
+margin) from the moves already chosen and from the beads still to choose, which are
+taken to stand where they are. Staying is then always possible for a bead (every
+earlier bead has kept clear of the cell it stands on), so the joint move it returns
+keeps the constraints of :func:`oet_agents.shield.violations` whenever the state it
+starts from does. Like the paper's Algorithm 1 check it runs before execution; unlike
+it, the repair is the model's own next-best move, not the expert's.
+
+The priority order is the model's confidence (the largest probability first): a bead
+whose move the model is sure of goes first, an unsure one adapts to it.
+
+Arrivals that would wall a bead of the same type off from every free goal
+(:func:`oet_agents.shield.sealing_arrivals`) are held back for the step when holding
+them keeps the joint move safe.
+
+A decentralised policy can also stall: a bead that walks into a wall of arrived beads
+again and again, or two beads that keep giving way to each other in a corridor.
+:class:`~oet_agents.ihvin.policy.IHVINGATPolicy` watches for that and orders a stalled
+bead's moves by :func:`detour_scores` (its shortest static path to the goal, with noise
+that breaks the symmetry between two stalled beads) instead of by the logits; the joint
+move is still decoded safely.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from oet_gym.actions import ACTION_DELTAS
+from oet_gym.safe_distance import min_distance_during_moves
+from oet_gym.task.grid import cell_centres
+from oet_gym.task.snapshot import ACTIVE, ARRIVED, TaskSnapshot
+from oet_gym.types import AgentID
+
+__all__ = ["ORDERS", "detour_scores", "safe_decode"]
+
+#: Priority orders :func:`safe_decode` accepts.
+ORDERS = ("confidence", "distance")
+
+
+def _limits(snapshot: TaskSnapshot, margin_um: float) -> np.ndarray:
+    """``(N, N)`` distance each pair must keep (r_s, or r_s + ``margin_um``).
+
+    The margin widens r_s between two active beads unless their cells or goals already sit
+    inside the widened distance (the rule of the expert's planning problem and of
+    :func:`oet_agents.shield.violations`).
+    """
+    t = snapshot.agent_types
+    limit = snapshot.safe_distances[t[:, None], t[None, :]].astype(np.float64)
+    if margin_um <= 0:
+        return limit
+    active = snapshot.status == ACTIVE
+    wide = limit + margin_um
+    both = active[:, None] & active[None, :]
+    for cells in (snapshot.cells, snapshot.goals):
+        d = (cells[:, None, :] - cells[None, :, :]).astype(np.float64) * snapshot.cell_um
+        both &= np.hypot(d[..., 0], d[..., 1]) >= wide
+    return np.where(both, wide, limit)
+
+
+def safe_decode(
+    snapshot: TaskSnapshot,
+    agents: Sequence[AgentID],
+    logits: np.ndarray,
+    free: np.ndarray | None = None,
+    margin_um: float = 1.0,
+    order: str = "confidence",
+) -> dict[AgentID, int]:
+    """A conflict-free joint move from per-bead logits (module doc).
+
+    Args:
+        snapshot: The state before the move.
+        agents: The active beads the logits belong to, one row each.
+        logits: ``(len(agents), 9)`` masked logits (``-inf`` for a move the action mask
+            forbids). A bead takes its moves in the order of its logits until one is
+            safe, and stops at STOP or at the first ``-inf``; it stays when none is safe.
+        free: Optional ``(T, H, W)`` cells each bead type may occupy
+            (:class:`oet_agents.mapf.MAPFProblem`'s; computed if None).
+        margin_um: Added to r_s between two active beads (the expert's planning margin).
+        order: ``"confidence"`` (the bead with the most probable move decides first) or
+            ``"distance"`` (the bead farthest from its goal first).
+
+    Returns:
+        An action for every agent in ``agents``.
+
+    Raises:
+        ValueError: for an unknown ``order`` or logits of the wrong shape.
+    """
+    if order not in ORDERS:
+        raise ValueError(f"safe_decode: order must be one of {ORDERS}, got {order!r}")
+    logits = np.asarray(logits, dtype=np.float64)
+    if logits.shape != (len(agents), len(ACTION_DELTAS)):
+        raise ValueError(f"safe_decode: logits must have shape ({len(agents)}, "
+                         f"{len(ACTION_DELTAS)}), got {logits.shape}")  # fmt: skip
+    if not len(agents):
+        return {}
+    if free is None:
+        from oet_agents.mapf import MAPFProblem
+
+        free = MAPFProblem.from_snapshot(snapshot, agents=[]).free
+    h, w = snapshot.grid_shape
+    rows = np.array([snapshot.index(a) for a in agents], dtype=np.int64)
+    present = np.flatnonzero((snapshot.status == ACTIVE) | (snapshot.status == ARRIVED))
+    start = cell_centres(snapshot.cells, snapshot.cell_um)
+    end = start.copy()  # beads still to choose stand where they are
+    limit = _limits(snapshot, margin_um)
+    cells_end = snapshot.cells.copy()
+    if order == "confidence":
+        top = logits.max(axis=1)
+        top = np.where(np.isfinite(top), top, 0.0)
+        total = np.exp(logits - top[:, None]).sum(axis=1)
+        confidence = np.divide(1.0, total, out=np.zeros_like(total), where=total > 0)
+        priority = np.argsort(-confidence, kind="stable")
+    else:
+        gap = snapshot.cells[rows] - snapshot.goals[rows]
+        priority = np.argsort(-np.abs(gap).max(axis=1), kind="stable")
+    chosen = np.zeros(len(agents), dtype=np.int64)
+    for k in priority.tolist():
+        i = int(rows[k])
+        others = present[present != i]
+        for action in np.argsort(-logits[k], kind="stable").tolist():
+            if action == 0 or not np.isfinite(logits[k, action]):
+                break  # STOP, or nothing allowed beyond: stay
+            r, c = snapshot.cells[i] + ACTION_DELTAS[action]
+            if not (0 <= r < h and 0 <= c < w) or not free[snapshot.agent_types[i], r, c]:
+                continue
+            to = cell_centres(np.array([[r, c]]), snapshot.cell_um)[0]
+            d = min_distance_during_moves(start[i], to, start[others], end[others])
+            if np.all(d >= limit[i, others]):
+                chosen[k] = action
+                end[i] = to
+                cells_end[i] = (r, c)
+                break
+    out = {a: int(v) for a, v in zip(agents, chosen.tolist(), strict=True)}
+    return _hold_sealing(snapshot, out, free, margin_um)
+
+
+def _hold_sealing(
+    snapshot: TaskSnapshot, actions: dict[AgentID, int], free: np.ndarray, margin_um: float
+) -> dict[AgentID, int]:
+    """``actions`` with the arrivals that seal a goal off held back, where that is safe."""
+    from oet_agents.shield import sealing_arrivals, violations
+
+    sealing = sealing_arrivals(snapshot, actions, free)
+    if not sealing:
+        return actions
+    held = dict(actions)
+    for a in sealing:
+        i = snapshot.index(a)
+        if np.array_equal(snapshot.cells[i] + ACTION_DELTAS[actions[a]], snapshot.goals[i]):
+            held[a] = 0  # an arrival (the others in the set are the beads it cuts off)
+    return held if not violations(snapshot, held, free, margin_um) else actions
+
+
+def detour_scores(
+    snapshot: TaskSnapshot,
+    agents: Sequence[AgentID],
+    logits: np.ndarray,
+    free: np.ndarray | None = None,
+    rng: np.random.Generator | None = None,
+    noise: float = 0.0,
+    wait_cost: float = 0.5,
+) -> np.ndarray:
+    """Scores that order a stalled bead's moves along its shortest static path.
+
+    Per bead: minus the cost (cells, √2 per diagonal) of the cheapest path to its goal
+    around the static obstacles and the arrived beads (other active beads ignored: they
+    move) after each move, plus the move's own cost, with the model's logits as the
+    tie-break; STOP and moves the logits forbid get ``-inf``.
+    """
+    from oet_agents.mapf.lowlevel import GridGraph
+
+    if free is None:
+        from oet_agents.mapf import MAPFProblem
+
+        free = MAPFProblem.from_snapshot(snapshot, agents=[]).free
+    logits = np.asarray(logits, dtype=np.float64)
+    out = np.full_like(logits, -np.inf)
+    graphs: dict[int, GridGraph] = {}
+    w = snapshot.grid_shape[1]
+    prob = np.exp(logits - np.where(np.isfinite(logits.max(1)), logits.max(1), 0)[:, None])
+    for k, a in enumerate(agents):
+        i = snapshot.index(a)
+        t = int(snapshot.agent_types[i])
+        graph = graphs.get(t)
+        if graph is None:
+            graph = graphs[t] = GridGraph(free[t], 8, float(np.sqrt(2.0)))
+        dist = graph.distances_to(int(snapshot.goals[i][0]) * w + int(snapshot.goals[i][1]))
+        cell = int(snapshot.cells[i][0]) * w + int(snapshot.cells[i][1])
+        costs = graph.move_costs(0.0)
+        for action in range(1, graph.n_actions):
+            nxt = int(graph.nbr[cell, action])
+            if nxt < 0 or not np.isfinite(logits[k, action]) or not np.isfinite(dist[nxt]):
+                continue
+            out[k, action] = -(dist[nxt] + costs[action]) + 1e-3 * prob[k, action]
+        if np.isfinite(dist[cell]):
+            out[k, 0] = -(dist[cell] + wait_cost)
+    if noise > 0 and rng is not None:
+        out += noise * rng.gumbel(size=out.shape)
+    return out

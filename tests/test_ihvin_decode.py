@@ -1,0 +1,180 @@
+"""Safe decoding of the IHVIN-GAT logits (no expert): conflict-free joint moves, detours."""
+
+import numpy as np
+import pytest
+
+import oet_gym
+from oet_agents import run_episode
+from oet_agents.ihvin import IHVINGAT, IHVINGATConfig
+from oet_agents.ihvin.decode import detour_scores, safe_decode
+from oet_agents.ihvin.policy import IHVINGATPolicy, make_ihvin_gat
+from oet_agents.shield import violations
+from oet_gym.actions import Action
+from tests.conftest import SMALL
+
+NEG = -np.inf
+
+
+def _um(rc):
+    """Centre (x, y) in µm of cell (row, col) on the 10 µm grid."""
+    return (rc[1] * 10 + 5.0, rc[0] * 10 + 5.0)
+
+
+def _snapshot(**cfg):
+    _, infos = oet_gym.parallel_env(**dict(SMALL, **cfg)).reset(seed=0)
+    return next(iter(infos.values()))["snapshot"]
+
+
+def _logits(*preferred):
+    """One row per bead: its preferred moves in order (then STOP), the rest forbidden."""
+    out = np.full((len(preferred), 9), NEG)
+    for k, moves in enumerate(preferred):
+        for rank, a in enumerate([*moves, int(Action.STOP)]):
+            out[k, a] = -float(rank)
+    return out
+
+
+def test_two_beads_stepping_towards_each_other_the_surer_one_moves():
+    # two ps10 beads 40 µm apart on one row, each wants to step towards the other: both
+    # moving leaves 20 µm < r_s = 20.2 µm, one moving leaves 30 µm
+    snap = _snapshot(bead_counts=(2, 0, 0), starts_um=(_um((5, 5)), _um((5, 9))))
+    a, b = snap.agent_ids
+    right, left, up = int(Action.RIGHT), int(Action.LEFT), int(Action.UP)
+    logits = _logits([right], [left, up])
+    logits[0, right] = 5.0  # a is sure of its move, b is not
+    greedy = {a: right, b: left}
+    assert violations(snap, greedy, margin_um=1.0) == {a, b}
+    out = safe_decode(snap, [a, b], logits, margin_um=1.0)
+    assert out == {a: right, b: up}  # b takes its second choice
+    assert violations(snap, out, margin_um=1.0) == set()
+    # by distance to the goal instead: the same here (equal distances: a first, stable)
+    assert safe_decode(snap, [b, a], logits[::-1], margin_um=1.0) == out
+
+
+def test_safe_decode_keeps_every_constraint_on_real_states():
+    rng = np.random.default_rng(0)
+    env = oet_gym.parallel_env(bead_counts=(8, 8, 9), backend="kinematic")
+    checked = 0
+    for seed in range(4):
+        observations, infos = env.reset(seed=seed)
+        for _ in range(4):
+            snap = next(iter(infos.values()))["snapshot"]
+            agents = list(observations)
+            masks = np.stack([observations[x]["action_mask"] for x in agents]).astype(bool)
+            logits = np.where(masks, rng.normal(size=masks.shape) * 3, NEG)
+            logits[:, 0] = rng.normal(size=len(agents))
+            out = safe_decode(snap, agents, logits, margin_um=1.0)
+            assert set(out) == set(agents)
+            assert violations(snap, out, margin_um=1.0) == set()
+            greedy = dict(zip(agents, logits.argmax(1).tolist(), strict=True))
+            checked += bool(violations(snap, greedy, margin_um=1.0))
+            observations, _, _, _, infos = env.step(out)
+    assert checked > 0  # the greedy joint moves did break r_s somewhere
+
+
+def test_a_bead_with_no_safe_move_stays():
+    snap = _snapshot(bead_counts=(2, 0, 0), starts_um=(_um((5, 5)), _um((5, 8))))
+    a, b = snap.agent_ids
+    right, left = int(Action.RIGHT), int(Action.LEFT)
+    logits = _logits([right], [left])
+    logits[:, 0] = NEG  # neither may stop on its own preference: the fallback is to stay
+    logits[0, right] = 5.0
+    out = safe_decode(snap, [a, b], logits, margin_um=0.0)
+    assert out[b] == int(Action.STOP) and violations(snap, out) == set()
+
+
+def test_bad_decode_arguments_name_the_problem():
+    snap = _snapshot(bead_counts=(2, 0, 0), starts_um=(_um((5, 5)), _um((5, 8))))
+    with pytest.raises(ValueError, match="order"):
+        safe_decode(snap, list(snap.agent_ids), np.zeros((2, 9)), order="random")
+    with pytest.raises(ValueError, match="shape"):
+        safe_decode(snap, list(snap.agent_ids), np.zeros((2, 5)))
+    model = IHVINGAT(IHVINGATConfig(grid_shape=(16, 16)))
+    for kwargs, name in [
+        ({"decode": "beam"}, "decode"),
+        ({"order": "x"}, "order"),
+        ({"margin_um": -1.0}, "margin_um"),
+        ({"stall_patience": 0}, "stall_patience"),
+        ({"stall_noise": -0.5}, "stall_noise"),
+    ]:
+        with pytest.raises(ValueError, match=name):
+            IHVINGATPolicy(model, **kwargs)
+
+
+def test_detour_scores_lead_around_a_wall():
+    # obstacles in column 8, rows 2..13; the bead at (8, 7) wants its goal at (8, 10)
+    # straight through the wall (the model's favourite move is RIGHT, into it)
+    snap = _snapshot(
+        bead_counts=(1, 0, 0),
+        obstacle_cells=tuple((r, 8) for r in range(2, 14)),
+        starts_um=(_um((8, 7)),),
+        goals_um=(_um((8, 10)),),
+    )
+    (a,) = snap.agent_ids
+    logits = np.zeros((1, 9))
+    logits[0, int(Action.RIGHT)] = 5.0
+    scores = detour_scores(snap, [a], logits)
+    assert scores[0, int(Action.RIGHT)] == NEG  # a blocked cell: no path through it
+    best = int(np.argmax(scores[0]))
+    assert best == int(Action.DOWN)  # along the wall to its nearer end (row 13)
+    assert scores[0, 0] < scores[0, best]  # waiting is worse than the path's next step
+    noisy = detour_scores(snap, [a], logits, rng=np.random.default_rng(0), noise=1.0)
+    assert np.isfinite(noisy).sum() == np.isfinite(scores).sum() and not np.allclose(
+        noisy[np.isfinite(noisy)], scores[np.isfinite(scores)]
+    )
+
+
+class _Straight:
+    """A stand-in for the model: each bead's logits point straight at ``goal``."""
+
+    training = False
+    _inference = "eager"
+
+    def __init__(self, goal):
+        self.goal = np.asarray(goal)
+
+    def eval(self):
+        return self
+
+    def __call__(self, **inputs):
+        import torch
+
+        from oet_gym.actions import ACTION_DELTAS
+
+        pos = inputs["positions"][0].numpy()
+        out = torch.full((1, len(pos), 9), -5.0)
+        for k, p in enumerate(pos):
+            step = np.sign(self.goal - np.round(p)).astype(int)
+            out[0, k, int(np.flatnonzero((ACTION_DELTAS == step).all(1))[0])] = 5.0
+        return out  # (batch 1, beads, 9), as the model
+
+
+def test_the_stall_rule_gets_a_bead_round_a_wall_the_model_walks_into():
+    cfg = dict(
+        SMALL,
+        bead_counts=(1, 0, 0),
+        obstacle_cells=tuple((r, 8) for r in range(2, 14)),
+        starts_um=(_um((8, 6)),),
+        goals_um=(_um((8, 10)),),
+        max_steps=40,
+    )
+    for patience, arrives in [(None, False), (3, True)]:
+        policy = IHVINGATPolicy(
+            _Straight((8, 10)), jit=False, decode="safe", stall_patience=patience
+        )
+        m = run_episode(oet_gym.parallel_env(**cfg), policy, seed=0)
+        assert m.success is arrives, (patience, m.summary())
+        assert m.escapes == m.collisions == 0
+        assert (policy.stats()["actions_replaced"] > 0) is arrives
+
+
+def test_safe_decoding_with_the_shipped_model_loses_no_bead_and_is_reproducible():
+    env = oet_gym.parallel_env(bead_counts=(4, 4, 5), backend="kinematic")
+    runs = []
+    for _ in range(2):
+        policy = make_ihvin_gat(decode="safe")
+        m = run_episode(env, policy, seed=10_003)
+        assert m.escapes == m.collisions == 0, m.summary()
+        runs.append((m.steps, m.arrived, m.sum_of_costs, policy.stats()["actions_replaced"]))
+    assert runs[0] == runs[1]
+    assert runs[0][1] == 13  # all arrive on this seed
