@@ -150,14 +150,16 @@ def act_times(
     steps: int = 3,
     threads: int = 2,
     seed0: int = 10_000,
-    decode: str = "argmax",
-) -> dict:
+    decodes: tuple[str, ...] = ("argmax", "safe"),
+) -> list[dict]:
     """``IHVINGATPolicy.act`` time (ms) on real task states with all ``n`` beads active.
 
     The whole decision of a step as the env runs it (inputs from the observations, the
-    compiled forward pass, the action mask), on the first ``steps`` steps of ``seeds``
-    episodes of the default task (kinematic backend, which only changes how the beads move
-    between the timed calls) while no bead has arrived yet; three warm-up calls first.
+    compiled forward pass, the action mask, the decoding), on the first ``steps`` steps of
+    ``seeds`` episodes of the default task (kinematic backend, which only changes how the
+    beads move between the timed calls) while no bead has arrived yet; three warm-up calls
+    first. One policy per decoding, called alternately on the same states (so all see the
+    same machine load); the env steps with the first one's actions.
     """
     import torch
 
@@ -166,34 +168,40 @@ def act_times(
 
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
-    policy = IHVINGATPolicy.load(path, decode=decode)
+    policies = [IHVINGATPolicy.load(path, decode=d) for d in decodes]
     env = oet_gym.parallel_env({"bead_counts": split_counts(n), "backend": "kinematic"})
-    times: list[float] = []
+    times: list[list[float]] = [[] for _ in decodes]
     for k in range(seeds):
         observations, infos = env.reset(seed=seed0 + k)
-        if not times:  # warm-up: builds the compiled graphs, which TorchScript's
+        if not times[0]:  # warm-up: builds the compiled graphs, which TorchScript's
             for _ in range(3):  # profiling executor then optimises over the next calls
-                policy.act(observations, infos)
+                for policy in policies:
+                    policy.act(observations, infos)
         for _ in range(steps):
             if len(observations) < n or any(
                 int(info["snapshot"].status[info["snapshot"].index(a)]) != 0
                 for a, info in infos.items()
             ):
                 break
-            t = time.perf_counter()
-            actions = policy.act(observations, infos)
-            times.append(1000 * (time.perf_counter() - t))
-            observations, _, _, _, infos = env.step(actions)
+            actions = []
+            for policy, ts in zip(policies, times, strict=True):
+                t = time.perf_counter()
+                actions.append(policy.act(observations, infos))
+                ts.append(1000 * (time.perf_counter() - t))
+            observations, _, _, _, infos = env.step(actions[0])
     env.close()
     torch.set_num_threads(before)
-    return {
-        "beads": n,
-        "decode": decode,
-        "calls": len(times),
-        "best_ms": min(times),
-        "median_ms": float(np.median(times)),
-        "p90_ms": float(np.percentile(times, 90)),
-    }
+    return [
+        {
+            "beads": n,
+            "decode": d,
+            "calls": len(ts),
+            "best_ms": min(ts),
+            "median_ms": float(np.median(ts)),
+            "p90_ms": float(np.percentile(ts, 90)),
+        }
+        for d, ts in zip(decodes, times, strict=True)
+    ]
 
 
 def plot(rows: list[dict], path: Path) -> None:
@@ -293,7 +301,7 @@ def main() -> None:
             print(f"forward pass, {n} synthetic beads, {th} thread(s): " + ", ".join(
                 f"{mode} best {t['best_ms']:.1f} ms, median {t['median_ms']:.1f} ms"
                 for mode, t in by_mode.items()))  # fmt: skip
-    acts = [act_times(path, 25, threads=2, decode=d) for d in ("argmax", "safe")]
+    acts = act_times(path, 25, threads=2)
     for a in acts:
         print(
             f"policy.act ({a['decode']}), {a['beads']} beads all active (real states), "

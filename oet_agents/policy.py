@@ -93,6 +93,8 @@ class BasePolicy(ABC):
 _REGISTRY: dict[str, Callable[..., Policy]] = {}
 #: RL baselines of ``oet train-rl`` (``oet_agents.rl``), loaded with ``path=``.
 _RL_NAMES = ("ppo", "maskable-ppo", "dqn")
+#: The shipped IHVIN-GAT model: raw (argmax), with the safe decoding, behind the shield.
+_IHVIN_NAMES = ("ihvin-gat", "ihvin-gat-safe", "ihvin-gat-shielded")
 
 
 def _is_rl_export(path: str) -> bool:
@@ -115,7 +117,9 @@ def make_policy(name_or_path: str, **kwargs: Any) -> Policy:
     A path to a ``.pt`` checkpoint (``oet train``'s ``best.pt``) builds the IHVIN-GAT policy
     of that checkpoint (``make_policy("ihvin-gat", path=...)``), or the RL policy of an
     ``oet train-rl`` export (``policy.pt``; ``make_policy("ppo", path=...)``, also
-    ``"maskable-ppo"`` and ``"dqn"``; needs the ``rl`` extra).
+    ``"maskable-ppo"`` and ``"dqn"``; needs the ``rl`` extra). ``"ihvin-gat-safe"`` is
+    ``make_policy("ihvin-gat", decode="safe")`` (conflict-free decoding without an
+    expert), ``"ihvin-gat-shielded"`` ``make_policy("ihvin-gat", shield=True)``.
 
     Raises:
         ValueError: for an unknown name (the message lists the known ones), or a checkpoint
@@ -137,16 +141,18 @@ def make_policy(name_or_path: str, **kwargs: Any) -> Policy:
         from oet_agents.rl.policy import make_sb3_policy
 
         return make_sb3_policy(name_or_path, **kwargs)
-    if name_or_path in ("ihvin-gat", "ihvin-gat-shielded"):
+    if name_or_path in _IHVIN_NAMES:
         from oet_agents.ihvin.policy import make_ihvin_gat
 
         if name_or_path == "ihvin-gat-shielded":
             kwargs = {"shield": True, **kwargs}
+        elif name_or_path == "ihvin-gat-safe":
+            kwargs = {"decode": "safe", **kwargs}
         return make_ihvin_gat(**kwargs)  # type: ignore[no-any-return]
     try:
         factory = _REGISTRY[name_or_path]
     except KeyError:
-        known = sorted([*_REGISTRY, "ihvin-gat", "ihvin-gat-shielded", *_RL_NAMES])
+        known = sorted([*_REGISTRY, *_IHVIN_NAMES, *_RL_NAMES])
         raise ValueError(
             f"unknown policy {name_or_path!r}: known policies are {known} "
             "(or a path to a .pt checkpoint)"

@@ -178,3 +178,13 @@ def test_safe_decoding_with_the_shipped_model_loses_no_bead_and_is_reproducible(
         runs.append((m.steps, m.arrived, m.sum_of_costs, policy.stats()["actions_replaced"]))
     assert runs[0] == runs[1]
     assert runs[0][1] == 13  # all arrive on this seed
+
+
+def test_ihvin_gat_safe_by_name():
+    from oet_agents import make_policy
+
+    policy = make_policy("ihvin-gat-safe")
+    assert isinstance(policy, IHVINGATPolicy) and policy.decode == "safe"
+    assert make_policy("ihvin-gat").decode == "argmax"
+    with pytest.raises(ValueError, match="ihvin-gat-safe"):
+        make_policy("ihvin-gat-sfe")  # the message lists the known names
