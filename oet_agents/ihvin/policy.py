@@ -117,13 +117,13 @@ class IHVINGATPolicy:
         ):
             raise ValueError(f"IHVINGATPolicy: stall_patience must be a positive int or "
                              f"None, got {stall_patience!r}")  # fmt: skip
+        if not stall_noise >= 0:
+            raise ValueError(f"IHVINGATPolicy: stall_noise must be >= 0, got {stall_noise!r}")
         self.model = model.eval()
         self.jit = jit  # set to False if compiling fails on this platform
         self.decode = decode
         self.margin_um = float(margin_um)
         self.order = order
-        if not stall_noise >= 0:
-            raise ValueError(f"IHVINGATPolicy: stall_noise must be >= 0, got {stall_noise!r}")
         self.stall_patience = stall_patience
         self.stall_noise = float(stall_noise)
         self.reset()
