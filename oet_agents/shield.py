@@ -51,7 +51,7 @@ from oet_gym.task.grid import cell_centres
 from oet_gym.task.snapshot import ACTIVE, ARRIVED, TaskSnapshot
 from oet_gym.types import AgentID
 
-__all__ = ["ShieldedPolicy", "sealing_arrivals", "violations"]
+__all__ = ["ShieldedPolicy", "pair_limits", "sealing_arrivals", "violations"]
 
 
 def _joint_move(
@@ -97,16 +97,7 @@ def violations(
     present = active | (snapshot.status == ARRIVED)
     cell = snapshot.cell_um
     t = snapshot.agent_types
-    limit = snapshot.safe_distances[t[:, None], t[None, :]]
-    if margin_um > 0:
-        # As the expert's MAPFProblem: the margin between active beads only, and not for
-        # a pair whose cells or goals already sit inside it.
-        wide = limit + margin_um
-        both = active[:, None] & active[None, :]
-        for cells in (snapshot.cells, snapshot.goals):
-            d = (cells[:, None, :] - cells[None, :, :]).astype(np.float64) * cell
-            both &= np.hypot(d[..., 0], d[..., 1]) >= wide
-        limit = np.where(both, wide, limit)
+    limit = pair_limits(snapshot, margin_um)
     pairs = conflict_pairs(
         cell_centres(snapshot.cells, cell),
         t,
@@ -119,6 +110,25 @@ def violations(
     for i, j in pairs:
         bad.update(k for k in (i, j) if active[k])
     return {snapshot.agent_ids[i] for i in bad}
+
+
+def pair_limits(snapshot: TaskSnapshot, margin_um: float = 0.0) -> np.ndarray:
+    """``(N, N)`` distance each pair of beads must keep: r_s, or r_s + ``margin_um``.
+
+    As the expert's :class:`~oet_agents.mapf.MAPFProblem`: the margin widens r_s between
+    two active beads only, and not for a pair whose cells or goals already sit inside it.
+    """
+    t = snapshot.agent_types
+    limit = snapshot.safe_distances[t[:, None], t[None, :]].astype(np.float64)
+    if margin_um <= 0:
+        return limit
+    active = snapshot.status == ACTIVE
+    wide = limit + margin_um
+    both = active[:, None] & active[None, :]
+    for cells in (snapshot.cells, snapshot.goals):
+        d = (cells[:, None, :] - cells[None, :, :]).astype(np.float64) * snapshot.cell_um
+        both &= np.hypot(d[..., 0], d[..., 1]) >= wide
+    return np.where(both, wide, limit)
 
 
 def sealing_arrivals(

@@ -45,26 +45,6 @@ __all__ = ["ORDERS", "detour_scores", "safe_decode"]
 ORDERS = ("confidence", "distance")
 
 
-def _limits(snapshot: TaskSnapshot, margin_um: float) -> np.ndarray:
-    """``(N, N)`` distance each pair must keep (r_s, or r_s + ``margin_um``).
-
-    The margin widens r_s between two active beads unless their cells or goals already sit
-    inside the widened distance (the rule of the expert's planning problem and of
-    :func:`oet_agents.shield.violations`).
-    """
-    t = snapshot.agent_types
-    limit = snapshot.safe_distances[t[:, None], t[None, :]].astype(np.float64)
-    if margin_um <= 0:
-        return limit
-    active = snapshot.status == ACTIVE
-    wide = limit + margin_um
-    both = active[:, None] & active[None, :]
-    for cells in (snapshot.cells, snapshot.goals):
-        d = (cells[:, None, :] - cells[None, :, :]).astype(np.float64) * snapshot.cell_um
-        both &= np.hypot(d[..., 0], d[..., 1]) >= wide
-    return np.where(both, wide, limit)
-
-
 def safe_decode(
     snapshot: TaskSnapshot,
     agents: Sequence[AgentID],
@@ -110,7 +90,9 @@ def safe_decode(
     present = np.flatnonzero((snapshot.status == ACTIVE) | (snapshot.status == ARRIVED))
     start = cell_centres(snapshot.cells, snapshot.cell_um)
     end = start.copy()  # beads still to choose stand where they are
-    limit = _limits(snapshot, margin_um)
+    from oet_agents.shield import pair_limits
+
+    limit = pair_limits(snapshot, margin_um)
     cells_end = snapshot.cells.copy()
     if order == "confidence":
         top = logits.max(axis=1)
