@@ -211,6 +211,27 @@ def _short_components(lab: np.ndarray, cells: Any, goals: Any) -> set[int]:
     return {k for k, n in beads.items() if n > have[k]}
 
 
+def steps_without_progress(
+    best: dict[AgentID, tuple[float, int, tuple[int, int]]],
+    snapshot: TaskSnapshot,
+    agent: AgentID,
+    dist: float,
+) -> int:
+    """Steps since ``agent``'s distance to its goal last reached a new best (0: now).
+
+    ``best`` holds, per agent, (best distance, step it was reached, goal cell) and is
+    updated in place; a new goal (reassignment) starts a new record. ``dist`` is the
+    agent's distance to its goal now, in whatever metric the caller watches.
+    """
+    i = snapshot.index(agent)
+    goal = (int(snapshot.goals[i][0]), int(snapshot.goals[i][1]))
+    record = best.get(agent)
+    if record is None or record[2] != goal or dist < record[0]:
+        best[agent] = (dist, snapshot.step, goal)  # new goal or progress
+        return 0
+    return snapshot.step - record[1]
+
+
 def _free_by_type(snapshot: TaskSnapshot, problem_cls: Any) -> np.ndarray:
     """Cells each bead type may occupy (wall, obstacles, debris; arrived beads by pairs)."""
     return problem_cls.from_snapshot(snapshot, agents=[]).free
@@ -261,7 +282,7 @@ class ShieldedPolicy:
 
     def _reset_counters(self) -> None:
         self.steps = self.steps_shielded = self.actions_total = self.actions_replaced = 0
-        self._best: dict[AgentID, tuple[float, int, tuple[float, float]]] = {}
+        self._best: dict[AgentID, tuple[float, int, tuple[int, int]]] = {}
         self.handed_over: set[AgentID] = set()
 
     def reset(self, seed: int | None = None) -> None:
@@ -280,12 +301,8 @@ class ShieldedPolicy:
             i = snapshot.index(a)
             if int(snapshot.status[i]) != ACTIVE:
                 continue
-            goal = (float(snapshot.goals[i][0]), float(snapshot.goals[i][1]))
             dist = float(np.hypot(*(snapshot.cells[i] - snapshot.goals[i])))
-            best = self._best.get(a)
-            if best is None or best[2] != goal or dist < best[0]:
-                self._best[a] = (dist, snapshot.step, goal)  # new goal or progress
-            elif snapshot.step - best[1] >= self.patience:
+            if steps_without_progress(self._best, snapshot, a, dist) >= self.patience:
                 self.handed_over.add(a)
 
     @property

@@ -139,23 +139,20 @@ class IHVINGATPolicy:
     def reset(self, seed: int | None = None) -> None:
         """Reset the counters and the stall watch; ``seed`` seeds the stall noise."""
         self.actions_total = self.actions_replaced = 0
-        self._best: dict[AgentID, tuple[int, int, tuple[int, int]]] = {}
+        self._best: dict[AgentID, tuple[float, int, tuple[int, int]]] = {}
         self._rng = np.random.default_rng(seed)
 
     def _stalled(self, snapshot: Any, agents: list[AgentID]) -> np.ndarray:
         """Per agent: no new best distance to its goal for ``stall_patience`` steps."""
+        from oet_agents.shield import steps_without_progress
+
         out = np.zeros(len(agents), dtype=bool)
         if self.stall_patience is None:
             return out
         for k, a in enumerate(agents):
             i = snapshot.index(a)
-            goal = (int(snapshot.goals[i][0]), int(snapshot.goals[i][1]))
-            dist = int(np.abs(snapshot.cells[i] - snapshot.goals[i]).max())
-            best = self._best.get(a)
-            if best is None or best[2] != goal or dist < best[0]:
-                self._best[a] = (dist, snapshot.step, goal)  # new goal or progress
-            else:
-                out[k] = snapshot.step - best[1] >= self.stall_patience
+            dist = float(np.abs(snapshot.cells[i] - snapshot.goals[i]).max())  # Chebyshev
+            out[k] = steps_without_progress(self._best, snapshot, a, dist) >= self.stall_patience
         return out
 
     def stats(self) -> dict[str, float]:
