@@ -160,8 +160,12 @@ def test_same_seed_same_weights_and_resume_equals_uninterrupted(data: Path, tmp_
     resumed = train(_config(data, tmp_path / "r", **kwargs), resume=True)
     assert _same_weights(a.model, resumed.model)
     assert resumed.history == a.history
-    with pytest.raises(TrainError, match="another training configuration"):
+    with pytest.raises(TrainError, match=r"another training configuration \(lr: .* given\)"):
         train(_config(data, tmp_path / "r", lr=0.5, **kwargs), resume=True)
+    # A run folder copied elsewhere resumes there (the folder is not an option of the run).
+    shutil.copytree(tmp_path / "a", tmp_path / "moved")
+    again = train(_config(data, tmp_path / "moved", **{**kwargs, "epochs": 3}), resume=True)
+    assert again.history[:2] == a.history and len(again.history) == 3
 
 
 def test_bad_data_sets_name_the_problem(data: Path, tmp_path: Path) -> None:

@@ -635,13 +635,21 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
     last = out / "last.pt"
     if resume and last.exists():
         state = torch.load(last, map_location="cpu", weights_only=False)
-        free = ("epochs", "progress")  # may change between a run and its resumption
+        # May change between a run and its resumption: the budget, the progress bars, and
+        # where the folders are (a run folder copied or moved resumes from its new place).
+        free = ("epochs", "progress", "out", "data")
         # Fields added since the checkpoint was written count with their defaults.
         defaults = TrainConfig(data=config.data, out=config.out).to_dict()
         saved = {k: v for k, v in {**defaults, **state["config"]}.items() if k not in free}
-        if saved != {k: v for k, v in config.to_dict().items() if k not in free}:
+        given = {k: v for k, v in config.to_dict().items() if k not in free}
+        if saved != given:
+            diff = ", ".join(
+                f"{k}: {saved.get(k)!r} in the checkpoint, {given.get(k)!r} given"
+                for k in sorted(set(saved) | set(given))
+                if saved.get(k) != given.get(k)
+            )
             raise TrainError(
-                f"{last}: checkpoint of another training configuration ({saved}); "
+                f"{last}: checkpoint of another training configuration ({diff}); "
                 "give the same options or a new output folder"
             )
         model.load_state_dict(state["model"])
