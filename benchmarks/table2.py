@@ -41,7 +41,7 @@ import numpy as np
 from _common import machine_info, metric_row, split_counts
 
 from oet_agents import evaluate
-from oet_agents.ihvin.policy import shipped_checkpoint
+from oet_agents.ihvin.policy import GUIDED, shipped_checkpoint
 
 PAPER = {  # Table II of the paper: AR, SR, PI in %
     13: (97.2, 94.7, 1.08),
@@ -58,12 +58,21 @@ def _pct(x: float | None) -> str:
     return "–" if x is None or np.isnan(x) else f"{100 * x:.1f}"
 
 
-def run_row(
-    label: str, path: str, n: int, shield: bool, args: argparse.Namespace, decode: str = "argmax"
-) -> dict:
-    """Evaluate one (model, bead count, decoding, shield) cell."""
+#: Policy options of each mode (``make_ihvin_gat``); "shield" adds the Algorithm 1 shield.
+MODES: dict[str, dict[str, Any]] = {
+    "raw": {"decode": "argmax"},
+    "safe": {"decode": "safe"},
+    "guided": {"decode": "safe", **GUIDED},
+    "shield": {"decode": "argmax", "shield": True},
+}
+
+
+def run_row(label: str, path: str, n: int, mode: str, args: argparse.Namespace) -> dict:
+    """Evaluate one (model, bead count, mode) cell."""
     config: dict[str, Any] = {"bead_counts": split_counts(n), "backend": args.backend}
-    kwargs = {"path": path, "shield": shield, "expert": args.expert, "decode": decode}
+    options = {"shield": False, **MODES[mode]}
+    kwargs = {"path": path, "expert": args.expert, **options}
+    shield, decode = options["shield"], options["decode"]
     policy = ("ihvin-gat", kwargs)
     seeds = list(range(args.seed0, args.seed0 + args.episodes))
     t0 = time.perf_counter()
@@ -83,6 +92,7 @@ def run_row(
         "counts": split_counts(n),
         "shield": shield,
         "decode": decode,
+        "mode": mode,
         "episodes": len(seeds),
         **metric_row(result),
         "shield_rate": replaced / total if total else None,
@@ -150,7 +160,7 @@ def act_times(
     steps: int = 3,
     threads: int = 2,
     seed0: int = 10_000,
-    decodes: tuple[str, ...] = ("argmax", "safe"),
+    modes: tuple[str, ...] = ("raw", "safe", "guided"),
 ) -> list[dict]:
     """``IHVINGATPolicy.act`` time (ms) on real task states with all ``n`` beads active.
 
@@ -158,8 +168,9 @@ def act_times(
     compiled forward pass, the action mask, the decoding), on the first ``steps`` steps of
     ``seeds`` episodes of the default task (kinematic backend, which only changes how the
     beads move between the timed calls) while no bead has arrived yet; three warm-up calls
-    first. One policy per decoding, called alternately on the same states (so all see the
-    same machine load); the env steps with the first one's actions.
+    first. One policy per mode (of :data:`MODES`, unshielded), called alternately on the
+    same states (so all see the same machine load); the env steps with the first one's
+    actions.
     """
     import torch
 
@@ -168,9 +179,9 @@ def act_times(
 
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
-    policies = [IHVINGATPolicy.load(path, decode=d) for d in decodes]
+    policies = [IHVINGATPolicy.load(path, **MODES[mode]) for mode in modes]
     env = oet_gym.parallel_env({"bead_counts": split_counts(n), "backend": "kinematic"})
-    times: list[list[float]] = [[] for _ in decodes]
+    times: list[list[float]] = [[] for _ in modes]
     for k in range(seeds):
         observations, infos = env.reset(seed=seed0 + k)
         if not times[0]:  # warm-up: builds the compiled graphs, which TorchScript's
@@ -194,13 +205,13 @@ def act_times(
     return [
         {
             "beads": n,
-            "decode": d,
+            "mode": mode,
             "calls": len(ts),
             "best_ms": min(ts),
             "median_ms": float(np.median(ts)),
             "p90_ms": float(np.percentile(ts, 90)),
         }
-        for d, ts in zip(decodes, times, strict=True)
+        for mode, ts in zip(modes, times, strict=True)
     ]
 
 
@@ -212,21 +223,23 @@ def plot(rows: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
-    keys = sorted({(r["model"], r.get("decode", "argmax"), r["shield"]) for r in rows})
+
+    def mode_of(r: dict) -> str:  # rows written before the "mode" key: from their options
+        return str(r.get("mode") or ("shield" if r["shield"] else
+                                     "safe" if r.get("decode") == "safe" else "raw"))  # fmt: skip
+
+    names = {"raw": "", "safe": " safe decoding", "guided": " guided decoding",
+             "shield": " + shield"}  # fmt: skip
+    keys = sorted({(r["model"], mode_of(r)) for r in rows})
     for metric, ax, scale in zip(("AR", "SR", "PI"), axes, (100, 100, 100), strict=True):
         beads = sorted(PAPER)
         paper = [PAPER[b][("AR", "SR", "PI").index(metric)] for b in beads]
         ax.plot(beads, paper, "k--", marker="o", label="paper (Table II)")
-        for model, decode, shield in keys:
-            sel = [
-                r
-                for r in rows
-                if (r["model"], r.get("decode", "argmax"), r["shield"]) == (model, decode, shield)
-            ]
+        for model, mode in keys:
+            sel = [r for r in rows if (r["model"], mode_of(r)) == (model, mode)]
             xs = [r["beads"] for r in sel]
             ys = [np.nan if r[metric] is None else scale * r[metric] for r in sel]
-            name = model + (" safe decoding" if decode == "safe" else "")
-            ax.plot(xs, ys, marker="s", label=name + (" + shield" if shield else ""))
+            ax.plot(xs, ys, marker="s", label=model + names.get(mode, " " + mode))
         ax.set_xlabel("beads")
         ax.set_ylabel(f"{metric} (%)")
         ax.grid(alpha=0.3)
@@ -250,6 +263,9 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--no-raw", action="store_true", help="skip the raw (argmax) rows")
     parser.add_argument("--no-safe", action="store_true", help="skip the safe-decoding rows")
+    parser.add_argument(
+        "--no-guided", action="store_true", help="skip the guided safe-decoding rows"
+    )
     parser.add_argument("--no-shield", action="store_true", help="skip the shielded rows")
     parser.add_argument("--models", nargs="*", default=[], metavar="LABEL=PATH")
     parser.add_argument("--json", type=Path, default=None)
@@ -269,24 +285,20 @@ def main() -> None:
         f"{'esc.':>4s} {'coll.':>5s} {'expert SR':>9s} {'repl. %':>7s} {'dec. ms':>7s} "
         f"{'paper AR/SR/PI':>16s} {'wall s':>7s}"
     )
+    skip = {"raw": args.no_raw, "safe": args.no_safe, "guided": args.no_guided,
+            "shield": args.no_shield}  # fmt: skip
     cells = []
     for n in beads:
-        if not args.no_raw:
-            cells.append(("ihvin-gat", path, n, False, "argmax"))
-        if not args.no_safe:
-            cells.append(("ihvin-gat", path, n, False, "safe"))
-        if not args.no_shield:
-            cells.append(("ihvin-gat", path, n, True, "argmax"))
+        cells += [("ihvin-gat", path, n, mode) for mode in MODES if not skip[mode]]
         for spec in args.models:
             label, _, p = spec.partition("=")
-            cells.append((label, p, n, False, "argmax"))
+            cells.append((label, p, n, "raw"))
     rows = []
-    for label, p, n, shield, decode in [] if args.timing_only else cells:
-        row = run_row(label, p, n, shield, args, decode)
+    for label, p, n, mode in [] if args.timing_only else cells:
+        row = run_row(label, p, n, mode, args)
         rows.append(row)
         paper = "/".join(f"{v:g}" for v in PAPER[n]) if n in PAPER else "–"
         rate = row["shield_rate"]
-        mode = "shield" if shield else ("safe" if decode == "safe" else "raw")
         print(
             f"{label:22s} {n:5d} {mode:>6s} {_pct(row['AR']):>6s} "
             f"{_pct(row['SR']):>6s} {_pct(row['PI']):>6s} {row['escapes']:4d} "
@@ -304,7 +316,7 @@ def main() -> None:
     acts = act_times(path, 25, threads=2)
     for a in acts:
         print(
-            f"policy.act ({a['decode']}), {a['beads']} beads all active (real states), "
+            f"policy.act ({a['mode']}), {a['beads']} beads all active (real states), "
             f"2 threads: best "
             f"{a['best_ms']:.1f} ms, median {a['median_ms']:.1f} ms, p90 {a['p90_ms']:.1f} ms "
             f"({a['calls']} calls)"

@@ -93,8 +93,9 @@ class BasePolicy(ABC):
 _REGISTRY: dict[str, Callable[..., Policy]] = {}
 #: RL baselines of ``oet train-rl`` (``oet_agents.rl``), loaded with ``path=``.
 _RL_NAMES = ("ppo", "maskable-ppo", "dqn")
-#: The shipped IHVIN-GAT model: raw (argmax), with the safe decoding, behind the shield.
-_IHVIN_NAMES = ("ihvin-gat", "ihvin-gat-safe", "ihvin-gat-shielded")
+#: The shipped IHVIN-GAT model: raw (argmax), with the safe decoding (alone, or guided by
+#: the static shortest paths), behind the shield.
+_IHVIN_NAMES = ("ihvin-gat", "ihvin-gat-safe", "ihvin-gat-guided", "ihvin-gat-shielded")
 
 
 def _is_rl_export(path: str) -> bool:
@@ -119,7 +120,9 @@ def make_policy(name_or_path: str, **kwargs: Any) -> Policy:
     ``oet train-rl`` export (``policy.pt``; ``make_policy("ppo", path=...)``, also
     ``"maskable-ppo"`` and ``"dqn"``; needs the ``rl`` extra). ``"ihvin-gat-safe"`` is
     ``make_policy("ihvin-gat", decode="safe")`` (conflict-free decoding without an
-    expert), ``"ihvin-gat-shielded"`` ``make_policy("ihvin-gat", shield=True)``.
+    expert), ``"ihvin-gat-guided"`` the same with the shortest-path prior and yielding
+    (``decode="safe", **GUIDED``, :data:`oet_agents.ihvin.policy.GUIDED`),
+    ``"ihvin-gat-shielded"`` ``make_policy("ihvin-gat", shield=True)``.
 
     Raises:
         ValueError: for an unknown name (the message lists the known ones), or a checkpoint
@@ -148,6 +151,10 @@ def make_policy(name_or_path: str, **kwargs: Any) -> Policy:
             kwargs = {"shield": True, **kwargs}
         elif name_or_path == "ihvin-gat-safe":
             kwargs = {"decode": "safe", **kwargs}
+        elif name_or_path == "ihvin-gat-guided":
+            from oet_agents.ihvin.policy import GUIDED
+
+            kwargs = {"decode": "safe", **GUIDED, **kwargs}
         return make_ihvin_gat(**kwargs)  # type: ignore[no-any-return]
     try:
         factory = _REGISTRY[name_or_path]

@@ -6,8 +6,8 @@ import pytest
 import oet_gym
 from oet_agents import run_episode
 from oet_agents.ihvin import IHVINGAT, IHVINGATConfig
-from oet_agents.ihvin.decode import detour_scores, safe_decode
-from oet_agents.ihvin.policy import IHVINGATPolicy, make_ihvin_gat
+from oet_agents.ihvin.decode import detour_scores, path_prior, safe_decode
+from oet_agents.ihvin.policy import GUIDED, IHVINGATPolicy, make_ihvin_gat
 from oet_agents.shield import violations
 from oet_gym.actions import Action
 from tests.conftest import SMALL
@@ -96,6 +96,9 @@ def test_bad_decode_arguments_name_the_problem():
         ({"margin_um": -1.0}, "margin_um"),
         ({"stall_patience": 0}, "stall_patience"),
         ({"stall_noise": -0.5}, "stall_noise"),
+        ({"path_prior": -1.0}, "path_prior"),
+        ({"yield_cost": -1.0}, "yield_cost"),
+        ({"decode": "argmax", "path_prior": 1.0}, "path_prior"),
     ]:
         with pytest.raises(ValueError, match=name):
             IHVINGATPolicy(model, **kwargs)
@@ -122,6 +125,44 @@ def test_detour_scores_lead_around_a_wall():
     assert np.isfinite(noisy).sum() == np.isfinite(scores).sum() and not np.allclose(
         noisy[np.isfinite(noisy)], scores[np.isfinite(scores)]
     )
+
+
+def test_path_prior_is_the_detour_field_and_a_bead_near_its_goal_yields():
+    # bead a crosses the grid along row 8; bead b stands next to its goal (8, 8), which
+    # lies on a's shortest path, 7 cells ahead of it (beyond the 6-cell horizon)
+    snap = _snapshot(
+        bead_counts=(2, 0, 0),
+        starts_um=(_um((8, 1)), _um((6, 8))),
+        goals_um=(_um((8, 14)), _um((7, 8))),
+    )
+    a, b = snap.agent_ids
+    logits = np.zeros((2, 9))
+    base = path_prior(snap, [a, b], logits)
+    detour = detour_scores(snap, [a, b], logits)
+    moves = np.isfinite(detour[:, 1:])
+    assert np.array_equal(moves, np.isfinite(base[:, 1:]))
+    assert np.allclose(base[:, 1:][moves], detour[:, 1:][moves], atol=2e-3)  # no tie-break
+    assert int(np.argmax(base[0])) == int(Action.RIGHT)
+    assert int(np.argmax(base[1])) == int(Action.DOWN)  # b's best move is to arrive
+
+    cache: dict = {}
+    out = path_prior(snap, [a, b], logits, yield_cost=3.0, graphs=cache)
+    assert np.array_equal(out[0], base[0])  # a has further to go: it never yields
+    down = int(Action.DOWN)
+    assert out[1, down] == base[1, down] - 3.0  # arriving on a's way costs the yield
+    assert out[1, 0] == base[1, 0]  # waiting where it stands (off a's first 6 cells) does not
+    assert int(np.argmax(out[1])) != down
+    assert len(cache) == 1  # one type, one free mask
+    assert np.array_equal(path_prior(snap, [a, b], logits, yield_cost=3.0, graphs=cache), out)
+    # within the horizon any cell near the path costs: a two cells to the left of b
+    snap2 = _snapshot(
+        bead_counts=(2, 0, 0),
+        starts_um=(_um((8, 4)), _um((6, 8))),
+        goals_um=(_um((8, 14)), _um((7, 8))),
+    )
+    near = path_prior(snap2, [a, b], logits, yield_cost=3.0)
+    far = path_prior(snap2, [a, b], logits)
+    assert near[1, 0] == far[1, 0] - 3.0  # b stands within r_s of a's next cells
 
 
 class _Straight:
@@ -171,13 +212,14 @@ def test_the_stall_rule_gets_a_bead_round_a_wall_the_model_walks_into():
 def test_safe_decoding_with_the_shipped_model_loses_no_bead_and_is_reproducible():
     env = oet_gym.parallel_env(bead_counts=(4, 4, 5), backend="kinematic")
     runs = []
-    for _ in range(2):
-        policy = make_ihvin_gat(decode="safe")
+    for kwargs in ({}, {}, GUIDED, GUIDED):
+        policy = make_ihvin_gat(decode="safe", **kwargs)
         m = run_episode(env, policy, seed=10_003)
         assert m.escapes == m.collisions == 0, m.summary()
         runs.append((m.steps, m.arrived, m.sum_of_costs, policy.stats()["actions_replaced"]))
-    assert runs[0] == runs[1]
-    assert runs[0][1] == 13  # all arrive on this seed
+    assert runs[0] == runs[1] and runs[2] == runs[3]
+    assert runs[0][1] == runs[2][1] == 13  # all arrive on this seed
+    assert runs[2] != runs[0]  # the path prior changed the moves
 
 
 def test_ihvin_gat_safe_by_name():
@@ -186,5 +228,8 @@ def test_ihvin_gat_safe_by_name():
     policy = make_policy("ihvin-gat-safe")
     assert isinstance(policy, IHVINGATPolicy) and policy.decode == "safe"
     assert make_policy("ihvin-gat").decode == "argmax"
+    guided = make_policy("ihvin-gat-guided")
+    assert guided.decode == "safe" and (guided.path_prior, guided.yield_cost) == (2.0, 2.0)
+    assert make_policy("ihvin-gat-guided", yield_cost=0.0).yield_cost == 0.0
     with pytest.raises(ValueError, match="ihvin-gat-safe"):
         make_policy("ihvin-gat-sfe")  # the message lists the known names

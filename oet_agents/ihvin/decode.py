@@ -30,6 +30,7 @@ move is still decoded safely.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -39,7 +40,7 @@ from oet_gym.task.grid import cell_centres
 from oet_gym.task.snapshot import ACTIVE, ARRIVED, TaskSnapshot
 from oet_gym.types import AgentID
 
-__all__ = ["ORDERS", "detour_scores", "safe_decode"]
+__all__ = ["ORDERS", "detour_scores", "path_prior", "safe_decode"]
 
 #: Priority orders :func:`safe_decode` accepts.
 ORDERS = ("confidence", "distance")
@@ -187,3 +188,107 @@ def detour_scores(
     if noise > 0 and rng is not None:
         out += noise * rng.gumbel(size=out.shape)
     return out
+
+
+def path_prior(
+    snapshot: TaskSnapshot,
+    agents: Sequence[AgentID],
+    logits: np.ndarray,
+    free: np.ndarray | None = None,
+    yield_cost: float = 0.0,
+    horizon: int = 6,
+    margin_um: float = 1.0,
+    wait_cost: float = 0.5,
+    graphs: dict | None = None,
+) -> np.ndarray:
+    """Every move's static shortest-path score, with a cost for standing in the way.
+
+    Per bead and move: minus the path cost to the goal after the move (as
+    :func:`detour_scores`, without noise), ``-inf`` where the logits forbid the move or the
+    goal is out of reach from its cell. With ``yield_cost > 0`` a move also costs
+    ``yield_cost`` for every bead with further to go (a longer static path; ties: the
+    earlier row) whose shortest path it ends within that pair's r_s + ``margin_um`` of:
+    within the path's first ``horizon`` cells, or anywhere along it for a move that
+    arrives (an arrived bead stays for good, so a goal on another bead's way is better
+    reached after that bead has passed).
+
+    ``graphs`` is an optional cache (a dict the caller keeps between steps) of the move
+    graphs and their distance fields per bead type and free mask; the free masks change
+    only when a bead arrives, so a policy that keeps it computes the fields once per goal
+    and arrival.
+    """
+    from oet_agents.shield import pair_limits
+
+    if free is None:
+        from oet_agents.mapf import MAPFProblem
+
+        free = MAPFProblem.from_snapshot(snapshot, agents=[]).free
+    logits = np.asarray(logits, dtype=np.float64)
+    n = len(agents)
+    out = np.full_like(logits, -np.inf)
+    w = snapshot.grid_shape[1]
+    cache = graphs if graphs is not None else {}
+    rows = np.array([snapshot.index(a) for a in agents], dtype=np.int64)
+    cells = snapshot.cells[rows, 0] * w + snapshot.cells[rows, 1]
+    nxt_cells = np.repeat(snapshot.cells[rows][:, None, :], len(ACTION_DELTAS), axis=1)
+    remaining = np.full(n, np.inf)
+    paths: list[list[int]] = []
+    per_type = {int(t): _graph(cache, free, int(t)) for t in np.unique(snapshot.agent_types[rows])}
+    for k, i in enumerate(rows.tolist()):
+        graph, fields = per_type[int(snapshot.agent_types[i])]
+        goal = int(snapshot.goals[i][0]) * w + int(snapshot.goals[i][1])
+        field = fields.get(goal)
+        if field is None:
+            dist = graph.distances_to(goal)
+            nbr = graph.nbr[:, 1:]
+            step = np.where(nbr >= 0, dist[np.maximum(nbr, 0)] + graph.move_costs(0)[1:], np.inf)
+            descent = nbr[np.arange(graph.n_cells), np.argmin(step, axis=1)]
+            field = fields[goal] = (dist, descent.tolist())
+        dist, descent = field
+        v = graph.nbr[int(cells[k])]
+        ok = (v >= 0) & np.isfinite(logits[k]) & np.isfinite(dist[np.maximum(v, 0)])
+        out[k, ok] = -(dist[v[ok]] + graph.move_costs(wait_cost)[ok])
+        nxt_cells[k, ok] = np.stack(np.divmod(v[ok], w), axis=1)
+        u = int(cells[k])
+        remaining[k] = dist[u]
+        path: list[int] = []
+        if yield_cost > 0 and np.isfinite(dist[u]):
+            for _ in range(graph.n_cells):  # steepest descent along the distance field
+                if dist[u] <= 0:
+                    break
+                u = descent[u]
+                path.append(u)
+        paths.append(path)
+    if yield_cost <= 0 or n < 2:
+        return out
+    limit = pair_limits(snapshot, margin_um)
+    owner = np.concatenate([np.full(len(p), j) for j, p in enumerate(paths)]).astype(np.int64)
+    if not owner.size:
+        return out
+    order = np.concatenate([np.arange(len(p)) for p in paths])
+    flat = np.concatenate([np.asarray(p, dtype=np.int64) for p in paths])
+    path_um = np.stack(np.divmod(flat, w), axis=1).astype(np.float64) * snapshot.cell_um
+    arrive = np.all(nxt_cells == snapshot.goals[rows][:, None, :], axis=2)  # (n, 9)
+    rem, mine = remaining[owner][None, :], remaining[:, None]
+    ahead = (rem > mine) | ((rem == mine) & (owner < np.arange(n)[:, None]))  # (n, L)
+    # (n, 9, L): move m of bead k ends within r_s of cell l of the path of bead owner[l]
+    gap = nxt_cells.astype(np.float64)[:, :, None, :] * snapshot.cell_um - path_um[None, None]
+    near = np.hypot(gap[..., 0], gap[..., 1]) < limit[rows[:, None], rows[owner][None, :]][:, None]
+    near &= ahead[:, None, :] & ((order < horizon)[None, None, :] | arrive[:, :, None])
+    hits = np.zeros((n, len(ACTION_DELTAS), n), dtype=bool)
+    bead, move, col = np.nonzero(near)
+    hits[bead, move, owner[col]] = True
+    return out - yield_cost * hits.sum(axis=2)
+
+
+def _graph(cache: dict, free: np.ndarray, t: int) -> tuple[Any, dict]:
+    """The cached move graph of type ``t`` on ``free[t]`` and its distance fields."""
+    from oet_agents.mapf.lowlevel import GridGraph
+
+    key = (t, free[t].tobytes())
+    hit = cache.get(key)
+    if hit is None:
+        if len(cache) > 64:  # masks of past arrivals: drop them
+            cache.clear()
+        hit = cache[key] = (GridGraph(free[t], 8, float(np.sqrt(2.0))), {})
+    return hit

@@ -26,12 +26,22 @@ from oet_agents.ihvin.model import IHVINGAT
 from oet_agents.policy import snapshot_of
 from oet_gym.types import AgentID
 
-__all__ = ["IHVINGATPolicy", "make_ihvin_gat", "shipped_checkpoint", "shipped_model_card"]
+__all__ = [
+    "GUIDED",
+    "IHVINGATPolicy",
+    "make_ihvin_gat",
+    "shipped_checkpoint",
+    "shipped_model_card",
+]
 
 _ACTIVE = 0
 
 #: The decodings :class:`IHVINGATPolicy` offers.
 DECODES = ("argmax", "safe")
+#: The safe decoding's options of ``make_policy("ihvin-gat-guided")``: the model's logits
+#: plus twice the static shortest-path scores, and a two-cell yield (chosen on validation
+#: seeds 20000-20019, docs/ihvin_gat.md).
+GUIDED: dict[str, float] = {"path_prior": 2.0, "yield_cost": 2.0}
 
 #: File name (in ``oet_agents/checkpoints/``) of the checkpoint that ships with the package.
 SHIPPED = "ihvin-gat-18.pt"
@@ -74,6 +84,9 @@ class IHVINGATPolicy:
         order: str = "confidence",
         stall_patience: int | None = 5,
         stall_noise: float = 1.0,
+        path_prior: float = 0.0,
+        yield_cost: float = 0.0,
+        yield_horizon: int = 6,
     ) -> None:
         """Wrap ``model`` (put in eval mode; it is not copied).
 
@@ -99,10 +112,23 @@ class IHVINGATPolicy:
             stall_noise: Scale of the Gumbel noise on a stalled bead's detour scores (in
                 cells of path; seeded by :meth:`reset`): it breaks the symmetry of two
                 stalled beads that would otherwise swap back and forth.
+            path_prior: With ``decode="safe"``: add ``path_prior`` times the static
+                shortest-path scores of :func:`~oet_agents.ihvin.decode.path_prior` (minus
+                the path cost after the move, in cells, relative to the best move) to the
+                logits before decoding; 0: the model's logits alone. The decoding then
+                follows the model where it agrees with a shortest path or has a clear
+                preference, and the path field where the model is unsure or walks away
+                from the goal.
+            yield_cost: With ``path_prior``: the path cost (cells) a bead pays for ending a
+                move in the way of a bead with further to go (``path_prior``'s rule); 0:
+                no yielding.
+            yield_horizon: How many cells of the other bead's path count as in its way
+                (an arrival counts along the whole path).
 
         Raises:
-            ValueError: for an unknown ``decode`` or ``order``, a negative margin or
-                noise, or a ``stall_patience`` that is not a positive int or None.
+            ValueError: for an unknown ``decode`` or ``order``, a negative margin, noise,
+                prior or yield cost, a ``path_prior`` without ``decode="safe"``, or a
+                ``stall_patience`` that is not a positive int or None.
         """
         from oet_agents.ihvin.decode import ORDERS
 
@@ -119,6 +145,16 @@ class IHVINGATPolicy:
                              f"None, got {stall_patience!r}")  # fmt: skip
         if not stall_noise >= 0:
             raise ValueError(f"IHVINGATPolicy: stall_noise must be >= 0, got {stall_noise!r}")
+        if not path_prior >= 0:
+            raise ValueError(f"IHVINGATPolicy: path_prior must be >= 0, got {path_prior!r}")
+        if not yield_cost >= 0:
+            raise ValueError(f"IHVINGATPolicy: yield_cost must be >= 0, got {yield_cost!r}")
+        if not isinstance(yield_horizon, int) or yield_horizon < 0:
+            raise ValueError(f"IHVINGATPolicy: yield_horizon must be an int >= 0, "
+                             f"got {yield_horizon!r}")  # fmt: skip
+        if path_prior > 0 and decode != "safe":
+            raise ValueError("IHVINGATPolicy: path_prior needs decode='safe' (the argmax "
+                             f"decoding is the model's own), got decode={decode!r}")  # fmt: skip
         self.model = model.eval()
         self.jit = jit  # set to False if compiling fails on this platform
         self.decode = decode
@@ -126,6 +162,9 @@ class IHVINGATPolicy:
         self.order = order
         self.stall_patience = stall_patience
         self.stall_noise = float(stall_noise)
+        self.path_prior = float(path_prior)
+        self.yield_cost = float(yield_cost)
+        self.yield_horizon = int(yield_horizon)
         self.reset()
 
     @classmethod
@@ -141,6 +180,7 @@ class IHVINGATPolicy:
         self.actions_total = self.actions_replaced = 0
         self._best: dict[AgentID, tuple[float, int, tuple[int, int]]] = {}
         self._rng = np.random.default_rng(seed)
+        self._graphs: dict = {}  # path_prior's move graphs and distance fields
 
     def _stalled(self, snapshot: Any, agents: list[AgentID]) -> np.ndarray:
         """Per agent: no new best distance to its goal for ``stall_patience`` steps."""
@@ -199,11 +239,25 @@ class IHVINGATPolicy:
         greedy = dict(zip(active, logits.argmax(dim=-1).tolist(), strict=True))
         chosen = greedy
         if self.decode == "safe":
-            from oet_agents.ihvin.decode import detour_scores, safe_decode
+            from oet_agents.ihvin.decode import detour_scores, path_prior, safe_decode
             from oet_agents.mapf import MAPFProblem
 
             free = MAPFProblem.from_snapshot(snapshot, agents=[]).free
             scores = logits.numpy().astype(np.float64)
+            if self.path_prior > 0:
+                prior = path_prior(
+                    snapshot,
+                    active,
+                    scores,
+                    free,
+                    self.yield_cost,
+                    horizon=self.yield_horizon,
+                    margin_um=self.margin_um,
+                    graphs=self._graphs,
+                )
+                top = prior.max(axis=1, keepdims=True)
+                ok = np.isfinite(top[:, 0])
+                scores[ok] = scores[ok] + self.path_prior * (prior[ok] - top[ok])
             stalled = self._stalled(snapshot, active)
             if stalled.any():
                 scores[stalled] = detour_scores(
@@ -231,6 +285,9 @@ def make_ihvin_gat(
     order: str = "confidence",
     stall_patience: int | None = 5,
     stall_noise: float = 1.0,
+    path_prior: float = 0.0,
+    yield_cost: float = 0.0,
+    yield_horizon: int = 6,
     **expert_kwargs: Any,
 ) -> Any:
     """``make_policy("ihvin-gat", path=..., shield=...)``: a trained checkpoint's policy.
@@ -245,6 +302,9 @@ def make_ihvin_gat(
         order: The safe decoding's priority order (:class:`IHVINGATPolicy`).
         stall_patience: The safe decoding's stall rule (:class:`IHVINGATPolicy`).
         stall_noise: The safe decoding's stall noise (:class:`IHVINGATPolicy`).
+        path_prior: The safe decoding's shortest-path prior (:class:`IHVINGATPolicy`).
+        yield_cost: The path prior's yield cost (:class:`IHVINGATPolicy`).
+        yield_horizon: The path prior's yield horizon (:class:`IHVINGATPolicy`).
         expert: The shield's expert.
         **expert_kwargs: Passed to the expert.
 
@@ -258,6 +318,9 @@ def make_ihvin_gat(
         order=order,
         stall_patience=stall_patience,
         stall_noise=stall_noise,
+        path_prior=path_prior,
+        yield_cost=yield_cost,
+        yield_horizon=yield_horizon,
     )
     if not shield:
         return policy
