@@ -74,7 +74,7 @@ def history(run: Path) -> list[dict[str, Any]]:
 
 def run_cell(label: str, run: Path, config: dict[str, Any], args: argparse.Namespace) -> dict:
     """AR, SR, PI of one model on one task."""
-    policy = ("ihvin-gat", {"path": str(run / "best.pt")})
+    policy = ("ihvin-gat", {"path": str(run / "best.pt"), **args.policy_options})
     seeds = list(range(args.seed0, args.seed0 + args.episodes))
     t0 = time.perf_counter()
     result = evaluate(
@@ -152,6 +152,14 @@ def main() -> None:
     parser.add_argument("--multi-task", type=json.loads, default=MULTI_TASK, metavar="JSON")
     parser.add_argument("--beads", default="4,6,8", help="bead counts of the multi-bead rows")
     parser.add_argument("--episodes", type=int, default=50, help="seeds per row")
+    parser.add_argument(
+        "--policy-options",
+        type=json.loads,
+        default={},
+        metavar="JSON",
+        help='make_ihvin_gat options of every row, e.g. \'{"decode": "safe"}\' '
+        "(default: the raw argmax policy)",
+    )
     parser.add_argument("--seed0", type=int, default=20_000, help="first seed")
     parser.add_argument("--expert", default="cbs")
     parser.add_argument("--workers", type=int, default=1)
@@ -164,9 +172,11 @@ def main() -> None:
     print(f"seeds {args.seed0}..{args.seed0 + args.episodes - 1}, expert {args.expert}")
     print(f"single-target task {json.dumps(args.single_task)}")
     print(f"multi-bead task {json.dumps(args.multi_task)}, beads {args.beads}")
+    print(f"policy options {json.dumps(args.policy_options)}")
 
     out: dict[str, Any] = {
         "machine": m,
+        "policy_options": args.policy_options,
         "single_history": {},
         "multi_history": {},
         "single": [],

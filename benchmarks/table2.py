@@ -4,15 +4,17 @@ For every bead count ``n`` (split over the three types as evenly as possible) th
 plays ``--episodes`` held-out seeds (``--seed0 .. --seed0 + N - 1``; the data set's cases use
 63-bit seeds drawn from ``SeedSequence``, so these never coincide) of the default task on
 the chosen backend, with the CBS expert rolled out on the same seeds for PI and asked at
-every step of the policy's rollout for AR (``oet_agents.evaluate``). Each row is run three
+every step of the policy's rollout for AR (``oet_agents.evaluate``). Each row is run four
 times: the raw policy (every bead its most likely allowed move, the paper's "without the
 safety check"), the same logits with the safe decoding and stall rule of
 ``IHVINGATPolicy(decode="safe")`` (no expert; the share of moves that differ from the
-argmax is printed), and the policy behind the Algorithm 1 shield (unsafe actions replaced
-by the expert's; the share of replaced actions is printed).
+argmax is printed), the guided safe decoding (``make_policy("ihvin-gat-guided")``: the
+logits plus a static shortest-path prior with yielding, no expert), and the policy behind
+the Algorithm 1 shield (unsafe actions replaced by the expert's; the share of replaced
+actions is printed). Each mode is a row of :data:`MODES`.
 
     python benchmarks/table2.py [--model PATH] [--episodes 20] [--beads 13,15,...,25]
-        [--backend physics] [--workers 2] [--no-raw] [--no-safe] [--no-shield]
+        [--backend physics] [--workers 2] [--no-raw] [--no-safe] [--no-guided] [--no-shield]
         [--json out.json] [--plot docs/img/table2.png] [--models LABEL=PATH ...]
 
 ``--models`` evaluates further checkpoints (the ablations of Fig. 7e-g: ``oet train --model

@@ -25,6 +25,11 @@ again and again, or two beads that keep giving way to each other in a corridor.
 bead's moves by :func:`detour_scores` (its shortest static path to the goal, with noise
 that breaks the symmetry between two stalled beads) instead of by the logits; the joint
 move is still decoded safely.
+
+The guided decoding (``make_policy("ihvin-gat-guided")``) adds :func:`path_prior` to the
+logits of every bead before the safe decoding: the same static path scores, and a cost
+for ending a move in the way of a bead with further to go, so that a bead near its goal
+lets a passing bead through before it arrives.
 """
 
 from __future__ import annotations
