@@ -238,18 +238,23 @@ def path_prior(
     nxt_cells = np.repeat(snapshot.cells[rows][:, None, :], len(ACTION_DELTAS), axis=1)
     remaining = np.full(n, np.inf)
     paths: list[list[int]] = []
-    per_type = {int(t): _graph(cache, free, int(t)) for t in np.unique(snapshot.agent_types[rows])}
-    for k, i in enumerate(rows.tolist()):
-        graph, fields = per_type[int(snapshot.agent_types[i])]
-        goal = int(snapshot.goals[i][0]) * w + int(snapshot.goals[i][1])
-        field = fields.get(goal)
-        if field is None:
-            dist = graph.distances_to(goal)
-            nbr = graph.nbr[:, 1:]
-            step = np.where(nbr >= 0, dist[np.maximum(nbr, 0)] + graph.move_costs(0)[1:], np.inf)
-            descent = nbr[np.arange(graph.n_cells), np.argmin(step, axis=1)]
-            field = fields[goal] = (dist, descent.tolist())
-        dist, descent = field
+    types = snapshot.agent_types[rows]
+    goals = snapshot.goals[rows, 0] * w + snapshot.goals[rows, 1]
+    per_type = {int(t): _graph(cache, free, int(t)) for t in np.unique(types)}
+    for t, (graph, fields) in per_type.items():  # the new fields of a type in one go
+        todo = sorted({int(g) for g in goals[types == t]} - set(fields))
+        if not todo:
+            continue
+        graph.prefetch(todo)
+        dist_all = np.stack([graph.distances_to(g) for g in todo])  # (G, cells)
+        nbr = graph.nbr[:, 1:]
+        step = np.where(nbr >= 0, dist_all[:, np.maximum(nbr, 0)] + graph.move_costs(0)[1:], np.inf)
+        descent_all = nbr[np.arange(graph.n_cells)[None, :], np.argmin(step, axis=2)]
+        for g, d, desc in zip(todo, dist_all, descent_all.tolist(), strict=True):
+            fields[g] = (d, desc)
+    for k in range(n):
+        graph, fields = per_type[int(types[k])]
+        dist, descent = fields[int(goals[k])]
         v = graph.nbr[int(cells[k])]
         ok = (v >= 0) & np.isfinite(logits[k]) & np.isfinite(dist[np.maximum(v, 0)])
         out[k, ok] = -(dist[v[ok]] + graph.move_costs(wait_cost)[ok])
