@@ -155,31 +155,28 @@ def detour_scores(
     rng: np.random.Generator | None = None,
     noise: float = 0.0,
     wait_cost: float = 0.5,
+    graphs: dict | None = None,
 ) -> np.ndarray:
     """Scores that order a stalled bead's moves along its shortest static path.
 
     Per bead: minus the cost (cells, √2 per diagonal) of the cheapest path to its goal
     around the static obstacles and the arrived beads (other active beads ignored: they
     move) after each move, plus the move's own cost, with the model's logits as the
-    tie-break; STOP and moves the logits forbid get ``-inf``.
+    tie-break; STOP and moves the logits forbid get ``-inf``. ``graphs``: the cache of
+    :func:`path_prior` (the same move graphs and distances).
     """
-    from oet_agents.mapf.lowlevel import GridGraph
-
     if free is None:
         from oet_agents.mapf import MAPFProblem
 
         free = MAPFProblem.from_snapshot(snapshot, agents=[]).free
     logits = np.asarray(logits, dtype=np.float64)
     out = np.full_like(logits, -np.inf)
-    graphs: dict[int, GridGraph] = {}
+    cache = graphs if graphs is not None else {}
     w = snapshot.grid_shape[1]
     prob = np.exp(logits - np.where(np.isfinite(logits.max(1)), logits.max(1), 0)[:, None])
     for k, a in enumerate(agents):
         i = snapshot.index(a)
-        t = int(snapshot.agent_types[i])
-        graph = graphs.get(t)
-        if graph is None:
-            graph = graphs[t] = GridGraph(free[t], 8, float(np.sqrt(2.0)))
+        graph, _ = _graph(cache, free, int(snapshot.agent_types[i]))
         dist = graph.distances_to(int(snapshot.goals[i][0]) * w + int(snapshot.goals[i][1]))
         cell = int(snapshot.cells[i][0]) * w + int(snapshot.cells[i][1])
         costs = graph.move_costs(0.0)

@@ -180,7 +180,7 @@ class IHVINGATPolicy:
         self.actions_total = self.actions_replaced = 0
         self._best: dict[AgentID, tuple[float, int, tuple[int, int]]] = {}
         self._rng = np.random.default_rng(seed)
-        self._graphs: dict = {}  # path_prior's move graphs and distance fields
+        self._graphs: dict = {}  # move graphs and distance fields, per type and free mask
 
     def _stalled(self, snapshot: Any, agents: list[AgentID]) -> np.ndarray:
         """Per agent: no new best distance to its goal for ``stall_patience`` steps."""
@@ -267,6 +267,7 @@ class IHVINGATPolicy:
                     free,
                     rng=self._rng,
                     noise=self.stall_noise,
+                    graphs=self._graphs,
                 )
             chosen = safe_decode(
                 snapshot, active, scores, free, margin_um=self.margin_um, order=self.order
