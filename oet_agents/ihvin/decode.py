@@ -162,31 +162,17 @@ def detour_scores(
     Per bead: minus the cost (cells, √2 per diagonal) of the cheapest path to its goal
     around the static obstacles and the arrived beads (other active beads ignored: they
     move) after each move, plus the move's own cost, with the model's logits as the
-    tie-break; STOP and moves the logits forbid get ``-inf``. ``graphs``: the cache of
-    :func:`path_prior` (the same move graphs and distances).
+    tie-break; moves the logits forbid get ``-inf``, waiting minus the path cost from where
+    the bead stands plus ``wait_cost``. These are :func:`path_prior`'s scores (without
+    yielding) with the tie-break; ``graphs`` is its cache.
     """
-    if free is None:
-        from oet_agents.mapf import MAPFProblem
-
-        free = MAPFProblem.from_snapshot(snapshot, agents=[]).free
     logits = np.asarray(logits, dtype=np.float64)
-    out = np.full_like(logits, -np.inf)
-    cache = graphs if graphs is not None else {}
-    w = snapshot.grid_shape[1]
-    prob = np.exp(logits - np.where(np.isfinite(logits.max(1)), logits.max(1), 0)[:, None])
-    for k, a in enumerate(agents):
-        i = snapshot.index(a)
-        graph, _ = _graph(cache, free, int(snapshot.agent_types[i]))
-        dist = graph.distances_to(int(snapshot.goals[i][0]) * w + int(snapshot.goals[i][1]))
-        cell = int(snapshot.cells[i][0]) * w + int(snapshot.cells[i][1])
-        costs = graph.move_costs(0.0)
-        for action in range(1, graph.n_actions):
-            nxt = int(graph.nbr[cell, action])
-            if nxt < 0 or not np.isfinite(logits[k, action]) or not np.isfinite(dist[nxt]):
-                continue
-            out[k, action] = -(dist[nxt] + costs[action]) + 1e-3 * prob[k, action]
-        if np.isfinite(dist[cell]):
-            out[k, 0] = -(dist[cell] + wait_cost)
+    gate = logits.copy()
+    gate[:, 0] = 0.0  # waiting is scored whatever the logits say of STOP
+    out = path_prior(snapshot, agents, gate, free, wait_cost=wait_cost, graphs=graphs)
+    top = logits.max(axis=1)
+    prob = np.exp(logits - np.where(np.isfinite(top), top, 0)[:, None])
+    out[:, 1:] += 1e-3 * prob[:, 1:]  # the model's preference breaks ties (-inf stays)
     if noise > 0 and rng is not None:
         out += noise * rng.gumbel(size=out.shape)
     return out
@@ -205,8 +191,9 @@ def path_prior(
 ) -> np.ndarray:
     """Every move's static shortest-path score, with a cost for standing in the way.
 
-    Per bead and move: minus the path cost to the goal after the move (as
-    :func:`detour_scores`, without noise), ``-inf`` where the logits forbid the move or the
+    Per bead and move: minus the cost of the move plus that of the cheapest path from its
+    end to the goal around the static obstacles and the arrived beads (cells, √2 per
+    diagonal; waiting costs ``wait_cost``), ``-inf`` where the logits forbid the move or the
     goal is out of reach from its cell. With ``yield_cost > 0`` a move also costs
     ``yield_cost`` for every bead with further to go (a longer static path; ties: the
     earlier row) whose shortest path it ends within that pair's r_s + ``margin_um`` of:
