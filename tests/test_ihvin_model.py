@@ -17,6 +17,7 @@ from oet_agents.ihvin import (
     inputs_from_env,
     pad_scenes,
 )
+from oet_agents.ihvin.model import FoldedHVIN
 from oet_gym.actions import ACTION_DELTAS, N_ACTIONS
 
 torch.set_num_threads(2)
@@ -370,8 +371,6 @@ def test_compiled_branches_give_the_eager_outputs_for_any_bead_count(variant):
 
 @pytest.mark.parametrize("variant", ["ihvin-gat", "vin"])
 def test_folded_hvin_is_the_same_function(variant):
-    from oet_agents.ihvin.model import FoldedHVIN
-
     model = make_model(variant, seed=6)
     with torch.no_grad():  # a non-zero reward bias, so the folded bias is exercised
         for level in model.hvin.levels:
@@ -381,6 +380,38 @@ def test_folded_hvin_is_the_same_function(variant):
     with torch.no_grad():
         torch.testing.assert_close(folded(maps), model.hvin(maps), rtol=1e-5, atol=1e-5)
     assert not any(p.requires_grad for p in folded.parameters())
+
+
+@pytest.mark.parametrize("radius", [0, 1, 5, 15, 16, 40])
+def test_folded_hvin_window_is_the_centre_of_the_full_map(radius):
+    model = make_model("ihvin-gat", seed=7)
+    maps = scene(1, 6, seed=4)["maps"][0]
+    h, w = maps.shape[-2:]
+    windowed = FoldedHVIN(model.hvin, radius=radius).eval()
+    with torch.no_grad():
+        full = model.hvin(maps)
+        out = windowed(maps)
+    rows = slice(max(h // 2 - radius, 0), min(h // 2 + radius + 1, h))
+    cols = slice(max(w // 2 - radius, 0), min(w // 2 + radius + 1, w))
+    assert out.shape == full[:, :, rows, cols].shape
+    torch.testing.assert_close(out, full[:, :, rows, cols], rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("radius", [-1, 1.5, "1"])
+def test_folded_hvin_rejects_a_bad_radius(radius):
+    with pytest.raises(ValueError, match="radius"):
+        FoldedHVIN(make_model("ihvin-gat").hvin, radius=radius)
+
+
+def test_folded_hvin_window_at_the_default_size():
+    # 32 x 32 maps and 8 iterations per level: the window the compiled model uses.
+    torch.manual_seed(2)
+    hvin = IHVINGAT(IHVINGATConfig()).hvin.eval()
+    maps = (torch.rand(3, 3, 32, 32, generator=torch.Generator().manual_seed(1)) > 0.7).float()
+    with torch.no_grad():
+        torch.testing.assert_close(
+            FoldedHVIN(hvin, radius=1)(maps), hvin(maps)[:, :, 15:18, 15:18], rtol=1e-5, atol=1e-5
+        )
 
 
 def test_compiled_forward_split_over_threads_gives_the_same_logits():

@@ -104,11 +104,22 @@ class FoldedHVIN(nn.Module):
       not change between iterations, so it is computed once per level and each iteration
       convolves the value map alone.
 
+    With ``radius``, it also computes only what the output window around the centre
+    depends on: a 3×3 convolution reaches one cell, so iteration ``k`` of ``K`` of the
+    finest level needs ``q`` on the window grown by ``K - k`` cells (clipped to the map,
+    where the zero padding is the original's), and each coarser level only the cells the
+    finer level's initial value is up-sampled from. The model reads Feature 1 at the 3×3
+    cells around the bead, so its compiled graph uses ``radius=1``: the finest level's
+    eight iterations run on 19×19 down to 3×3 cells instead of 32×32.
+
     The outputs equal the original's up to float rounding (tested to 1e-5).
     """
 
-    def __init__(self, hvin: HVIN) -> None:
+    def __init__(self, hvin: HVIN, radius: int | None = None) -> None:
         super().__init__()
+        if radius is not None and (not isinstance(radius, int) or radius < 0):
+            raise ValueError(f"FoldedHVIN: radius must be an int >= 0 or None, got {radius!r}")
+        self.radius = radius
         reward_w, reward_b, vr_w, vv_w, iterations = [], [], [], [], []
         with torch.no_grad():
             for level in hvin.levels:
@@ -128,24 +139,81 @@ class FoldedHVIN(nn.Module):
         self.vv_w = nn.ParameterList(nn.Parameter(w, requires_grad=False) for w in vv_w)
 
     def forward(self, maps: Tensor) -> Tensor:
-        """Feature 1 of ``maps (M, 3, H, W)``, as :meth:`HVIN.forward`."""
+        """Feature 1 of ``maps (M, 3, H, W)``, as :meth:`HVIN.forward`.
+
+        With ``radius`` set, only the ``(2 radius + 1)²`` cells around the centre
+        ``(H // 2, W // 2)``: ``HVIN.forward(maps)[:, :, H//2 - radius : H//2 + radius + 1,
+        W//2 - radius : ...]`` (clipped to the map).
+        """
         pyramid = [maps]
         for _ in range(len(self.iterations) - 1):
             pyramid.append(F.max_pool2d(pyramid[-1], 2))
+        shapes = [(int(m.shape[-2]), int(m.shape[-1])) for m in pyramid]
+        plan = self._windows(shapes)
         value: Tensor | None = None
+        value_win = (0, 0, 0, 0)
         q = maps
         for k, level_maps in enumerate(reversed(pyramid)):
-            r = F.conv2d(level_maps, self.reward_w[k], self.reward_b[k], padding=1)
-            qr = F.conv2d(r, self.vr_w[k], padding=1)
+            wins = plan[len(pyramid) - 1 - k]  # [input maps, W_0, W_1, ..., W_K]
+            r = F.conv2d(_crop(level_maps, wins[0]), self.reward_w[k], self.reward_b[k], padding=1)
+            r = _crop(r, _within(wins[1], wins[0]))  # the reward map on W_0
+            qr = _crop(F.conv2d(r, self.vr_w[k], padding=1), _within(wins[2], wins[1]))
             if value is None:
                 q = qr  # V starts at zero on the coarsest level
             else:
-                value = F.interpolate(value, scale_factor=2.0, mode="nearest")
-                q = qr + F.conv2d(value, self.vv_w[k], padding=1)
-            for _ in range(self.iterations[k] - 1):
-                q = qr + F.conv2d(q.amax(dim=1, keepdim=True), self.vv_w[k], padding=1)
-            value = q.amax(dim=1, keepdim=True)
+                up = F.interpolate(value, scale_factor=2.0, mode="nearest")
+                r0, r1, c0, c1 = value_win
+                v0 = _crop(up, _within(wins[1], (2 * r0, 2 * r1, 2 * c0, 2 * c1)))
+                q = qr + _crop(F.conv2d(v0, self.vv_w[k], padding=1), _within(wins[2], wins[1]))
+            for j in range(3, len(wins)):  # iteration j - 1: q on W_{j-2} -> W_{j-1}
+                v = F.conv2d(q.amax(dim=1, keepdim=True), self.vv_w[k], padding=1)
+                q = _crop(qr, _within(wins[j], wins[2])) + _crop(v, _within(wins[j], wins[j - 1]))
+            value, value_win = q.amax(dim=1, keepdim=True), wins[-1]
         return q
+
+    def _windows(self, shapes: list[tuple[int, int]]) -> list[list[tuple[int, int, int, int]]]:
+        """Per level (finest first), the windows ``(r0, r1, c0, c1)`` each stage needs.
+
+        Per level: the input maps, then ``W_0`` (the reward map and the initial value) and
+        ``W_1 .. W_K`` (``q`` after each iteration; ``W_K`` is the output); each is the next
+        one grown by one cell (a 3×3 convolution) and clipped to the level's map. Without
+        ``radius``: whole maps.
+        """
+        plan: list[list[tuple[int, int, int, int]]] = []
+        need: tuple[int, int, int, int] | None = None
+        for level, (h, w) in enumerate(shapes):
+            full = (0, h, 0, w)
+            if self.radius is None:
+                out = full
+            elif level == 0:
+                rad = self.radius
+                out = _clip((h // 2 - rad, h // 2 + rad + 1, w // 2 - rad, w // 2 + rad + 1), h, w)
+            else:  # the coarse cells the finer level's W_0 up-samples from
+                assert need is not None
+                out = (need[0] // 2, (need[1] + 1) // 2, need[2] // 2, (need[3] + 1) // 2)
+            wins = [out]
+            for _ in range(self.iterations[level] + 1):
+                r0, r1, c0, c1 = wins[-1]
+                wins.append(_clip((r0 - 1, r1 + 1, c0 - 1, c1 + 1), h, w))
+            wins.reverse()  # [maps, W_0, W_1, ..., W_K]
+            plan.append(wins)
+            need = wins[1]
+        return plan
+
+
+def _clip(win: tuple[int, int, int, int], h: int, w: int) -> tuple[int, int, int, int]:
+    return (max(win[0], 0), min(win[1], h), max(win[2], 0), min(win[3], w))
+
+
+def _within(
+    inner: tuple[int, int, int, int], outer: tuple[int, int, int, int]
+) -> tuple[int, int, int, int]:
+    """``inner`` in the coordinates of a tensor that covers ``outer``."""
+    return (inner[0] - outer[0], inner[1] - outer[0], inner[2] - outer[2], inner[3] - outer[2])
+
+
+def _crop(x: Tensor, win: tuple[int, int, int, int]) -> Tensor:
+    return x[..., win[0] : win[1], win[2] : win[3]]
 
 
 # ---------------------------------------------------------------------------- ResNet branch
@@ -394,7 +462,8 @@ class IHVINGAT(nn.Module):
         The HVIN and ResNet branches run as frozen ``torch.jit.trace`` graphs (the 24
         value-iteration steps lose their Python overhead), the HVIN branch first rewritten
         exactly (:class:`FoldedHVIN`: the linear reward network folded into one
-        convolution, the reward term of the Bellman update computed once per level).
+        convolution, the reward term of the Bellman update computed once per level, and
+        only the cells the patch that Feature 1 is read at depends on).
         ``torch.jit.optimize_for_inference`` (oneDNN layouts) is not applied: with the
         GroupNorms between the convolutions it converted layouts at every block and was
         slower on both branches.
@@ -413,7 +482,8 @@ class IHVINGAT(nn.Module):
                 warnings.simplefilter("ignore", DeprecationWarning)
                 warnings.simplefilter("ignore", torch.jit.TracerWarning)
                 frozen: list[Any] = []
-                for branch in (FoldedHVIN(self.hvin).eval(), self.resnet):
+                radius = 1 if self.config.uses_graph else 0  # the cells Feature 1 is read at
+                for branch in (FoldedHVIN(self.hvin, radius).eval(), self.resnet):
                     if branch is None:
                         frozen.append(None)
                         continue
@@ -456,7 +526,8 @@ class IHVINGAT(nn.Module):
         patch = (slice(r0 - 1, r0 + 2), slice(c0 - 1, c0 + 2)) if c.uses_graph else (r0, c0)
 
         def branches(x: Tensor) -> tuple[Tensor, Tensor | None]:
-            q = hvin(x)[:, :, patch[0], patch[1]]
+            # The compiled HVIN computes the patch only (FoldedHVIN's radius).
+            q = hvin(x) if fast else hvin(x)[:, :, patch[0], patch[1]]
             return q.flatten(1), (resnet(x) if resnet is not None else None)
 
         local, feature2 = _per_bead_parallel(branches, maps) if fast else branches(maps)
