@@ -110,7 +110,7 @@ class FoldedHVIN(nn.Module):
     where the zero padding is the original's), and each coarser level only the cells the
     finer level's initial value is up-sampled from. The model reads Feature 1 at the 3×3
     cells around the bead, so its compiled graph uses ``radius=1``: the finest level's
-    eight iterations run on 19×19 down to 3×3 cells instead of 32×32.
+    eight iterations compute ``q`` on 17×17 down to 3×3 cells instead of 32×32.
 
     The outputs equal the original's up to float rounding (tested to 1e-5).
     """
