@@ -6,7 +6,7 @@ import pytest
 import oet_gym
 from oet_agents import run_episode
 from oet_agents.ihvin import IHVINGAT, IHVINGATConfig
-from oet_agents.ihvin.decode import detour_scores, path_prior, safe_decode
+from oet_agents.ihvin.decode import detour_scores, free_cells, path_prior, safe_decode
 from oet_agents.ihvin.policy import GUIDED, IHVINGATPolicy, make_ihvin_gat
 from oet_agents.shield import violations
 from oet_gym.actions import Action
@@ -70,6 +70,29 @@ def test_safe_decode_keeps_every_constraint_on_real_states():
             checked += bool(violations(snap, greedy, margin_um=1.0))
             observations, _, _, _, infos = env.step(out)
     assert checked > 0  # the greedy joint moves did break r_s somewhere
+
+
+def test_free_cells_are_cached_per_arrival_state():
+    from oet_agents import make_policy
+    from oet_agents.mapf import MAPFProblem
+
+    env = oet_gym.parallel_env(bead_counts=(3, 3, 3), backend="kinematic")
+    policy = make_policy("greedy")
+    observations, infos = env.reset(seed=1)
+    policy.reset(seed=1)
+    cache: dict = {}
+    hits = computed = 0
+    while env.agents:
+        snap = next(iter(infos.values()))["snapshot"]
+        before = cache.get("free")
+        free = free_cells(snap, cache)
+        hits += free is before
+        computed += free is not before
+        np.testing.assert_array_equal(free, MAPFProblem.from_snapshot(snap, agents=[]).free)
+        assert not free.flags.writeable
+        observations, _, _, _, infos = env.step(policy.act(observations, infos))
+    arrivals = int((snap.status != 0).sum())
+    assert hits > 0 and 1 <= computed <= arrivals + 1  # once at the start, once per change
 
 
 def test_a_bead_with_no_safe_move_stays():

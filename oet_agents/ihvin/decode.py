@@ -45,10 +45,35 @@ from oet_gym.task.grid import cell_centres
 from oet_gym.task.snapshot import ACTIVE, ARRIVED, TaskSnapshot
 from oet_gym.types import AgentID
 
-__all__ = ["ORDERS", "detour_scores", "path_prior", "safe_decode"]
+__all__ = ["ORDERS", "detour_scores", "free_cells", "path_prior", "safe_decode"]
 
 #: Priority orders :func:`safe_decode` accepts.
 ORDERS = ("confidence", "distance")
+
+
+def free_cells(snapshot: TaskSnapshot, cache: dict | None = None) -> np.ndarray:
+    """The ``(T, H, W)`` cells each bead type may occupy (``MAPFProblem.from_snapshot``'s).
+
+    They depend only on the static map (walls, obstacles, debris) and the arrived beads, so
+    a caller that keeps ``cache`` (a dict) between the steps of an episode computes them
+    once per arrival; the returned array is read-only.
+    """
+    arrived = np.flatnonzero(snapshot.status == ARRIVED)
+    parts = (
+        snapshot.bead_radii, snapshot.safe_distances, snapshot.obstacle_cells,
+        snapshot.debris, arrived, snapshot.cells[arrived], snapshot.agent_types[arrived],
+    )  # fmt: skip
+    arrays = [(np.shape(x), np.asarray(x).dtype.str, np.asarray(x).tobytes()) for x in parts]
+    key = (tuple(snapshot.grid_shape), float(snapshot.cell_um), *arrays)
+    if cache is not None and cache.get("key") == key:
+        return cache["free"]
+    from oet_agents.mapf import MAPFProblem
+
+    free = MAPFProblem.from_snapshot(snapshot, agents=[]).free
+    free.flags.writeable = False
+    if cache is not None:
+        cache["key"], cache["free"] = key, free
+    return free
 
 
 def safe_decode(

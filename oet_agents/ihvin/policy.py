@@ -181,6 +181,7 @@ class IHVINGATPolicy:
         self._best: dict[AgentID, tuple[float, int, tuple[int, int]]] = {}
         self._rng = np.random.default_rng(seed)
         self._graphs: dict = {}  # move graphs and distance fields, per type and free mask
+        self._free: dict = {}  # the free cells of the last arrival state (free_cells)
 
     def _stalled(self, snapshot: Any, agents: list[AgentID]) -> np.ndarray:
         """Per agent: no new best distance to its goal for ``stall_patience`` steps."""
@@ -239,10 +240,9 @@ class IHVINGATPolicy:
         greedy = dict(zip(active, logits.argmax(dim=-1).tolist(), strict=True))
         chosen = greedy
         if self.decode == "safe":
-            from oet_agents.ihvin.decode import detour_scores, path_prior, safe_decode
-            from oet_agents.mapf import MAPFProblem
+            from oet_agents.ihvin.decode import detour_scores, free_cells, path_prior, safe_decode
 
-            free = MAPFProblem.from_snapshot(snapshot, agents=[]).free
+            free = free_cells(snapshot, self._free)
             scores = logits.numpy().astype(np.float64)
             if self.path_prior > 0:
                 prior = path_prior(
