@@ -15,6 +15,7 @@ actions is printed). Each mode is a row of :data:`MODES`.
 
     python benchmarks/table2.py [--model PATH] [--episodes 20] [--beads 13,15,...,25]
         [--backend physics] [--workers 2] [--no-raw] [--no-safe] [--no-guided] [--no-shield]
+        [--guided-options JSON]
         [--json out.json] [--plot docs/img/table2.png] [--models LABEL=PATH ...]
 
 ``--models`` evaluates further checkpoints (the ablations of Fig. 7e-g: ``oet train --model
@@ -269,18 +270,29 @@ def main() -> None:
         "--no-guided", action="store_true", help="skip the guided safe-decoding rows"
     )
     parser.add_argument("--no-shield", action="store_true", help="skip the shielded rows")
+    parser.add_argument(
+        "--guided-options",
+        type=json.loads,
+        default={},
+        metavar="JSON",
+        help="policy options added to the guided mode's, e.g. '{\"stall_noise\": 0.5}'",
+    )
     parser.add_argument("--models", nargs="*", default=[], metavar="LABEL=PATH")
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--plot", type=Path, default=None)
     parser.add_argument("--timing-only", action="store_true", help="only the forward times")
     args = parser.parse_args()
+    if not isinstance(args.guided_options, dict):
+        parser.error(f"--guided-options must be a JSON object, got {args.guided_options!r}")
+    MODES["guided"] = {**MODES["guided"], **args.guided_options}
     path = args.model or str(shipped_checkpoint())
     beads = [int(b) for b in args.beads.split(",") if b]
     m = machine_info()
     print(f"machine: {m['cpu']}, {m['nproc']} CPUs, Python {m['python']}, {m['date']}")
     print(
         f"model {path}; {args.backend} backend, default task, seeds {args.seed0}.."
-        f"{args.seed0 + args.episodes - 1}, expert {args.expert}, workers {args.workers}"
+        f"{args.seed0 + args.episodes - 1}, expert {args.expert}, workers {args.workers}, "
+        f"guided options {MODES['guided']}"
     )
     print(
         f"{'model':22s} {'beads':>5s} {'mode':>6s} {'AR %':>6s} {'SR %':>6s} {'PI %':>6s} "
