@@ -113,9 +113,7 @@ def safe_decode(
     if not len(agents):
         return {}
     if free is None:
-        from oet_agents.mapf import MAPFProblem
-
-        free = MAPFProblem.from_snapshot(snapshot, agents=[]).free
+        free = free_cells(snapshot)
     h, w = snapshot.grid_shape
     rows = np.array([snapshot.index(a) for a in agents], dtype=np.int64)
     present = np.flatnonzero((snapshot.status == ACTIVE) | (snapshot.status == ARRIVED))
@@ -234,9 +232,7 @@ def path_prior(
     from oet_agents.shield import pair_limits
 
     if free is None:
-        from oet_agents.mapf import MAPFProblem
-
-        free = MAPFProblem.from_snapshot(snapshot, agents=[]).free
+        free = free_cells(snapshot)
     logits = np.asarray(logits, dtype=np.float64)
     n = len(agents)
     out = np.full_like(logits, -np.inf)
