@@ -106,12 +106,79 @@ def test_a_bead_with_no_safe_move_stays():
     assert out[b] == int(Action.STOP) and violations(snap, out) == set()
 
 
+def _ranked(*rows):
+    """Logits from explicit rankings: row k's moves best first, the rest forbidden."""
+    out = np.full((len(rows), 9), NEG)
+    for k, moves in enumerate(rows):
+        for rank, a in enumerate(moves):
+            out[k, int(a)] = -float(rank)
+    return out
+
+
+def test_a_pushing_bead_moves_the_bead_in_its_way_first():
+    # a wants RIGHT, but b stands 30 µm ahead (a's move would leave 20 < 21.2 µm); b would
+    # rather stay, and steps UP (its best move other than staying) only when pushed
+    snap = _snapshot(bead_counts=(2, 0, 0), starts_um=(_um((5, 5)), _um((5, 8))))
+    a, b = snap.agent_ids
+    logits = _ranked([Action.RIGHT, Action.STOP], [Action.STOP, Action.UP, Action.RIGHT])
+    assert safe_decode(snap, [a, b], logits) == {a: 0, b: 0}
+    for push in ([1.0, 0.0], [1.0, 1.0]):  # b's own priority is lower either way
+        out = safe_decode(snap, [a, b], logits, push=np.array(push))
+        assert out == {a: int(Action.RIGHT), b: int(Action.UP)}
+        assert violations(snap, out, margin_um=1.0) == set()
+    # b has no move but staying: a cannot push it, and stays (b keeps its choice)
+    stuck = _ranked([Action.RIGHT, Action.STOP], [Action.STOP])
+    assert safe_decode(snap, [a, b], stuck, push=np.array([1.0, 0.0])) == {a: 0, b: 0}
+    # the higher priority decides first: b pushes a out of its way instead
+    back = _ranked([Action.RIGHT, Action.STOP, Action.LEFT], [Action.LEFT, Action.STOP])
+    out = safe_decode(snap, [a, b], back, push=np.array([1.0, 2.0]))
+    assert out == {a: int(Action.LEFT), b: int(Action.LEFT)}
+    assert violations(snap, out, margin_um=1.0) == set()
+
+
+def test_a_push_chains_as_deep_as_push_depth():
+    # a, b, c in a row, 30 µm apart; a wants RIGHT, b and c can only step RIGHT or stay
+    snap = _snapshot(bead_counts=(3, 0, 0), starts_um=(_um((5, 2)), _um((5, 5)), _um((5, 8))))
+    agents = list(snap.agent_ids)
+    right = int(Action.RIGHT)
+    logits = _ranked([right, 0], [0, right], [0, right])
+    push = np.array([1.0, 0.0, 0.0])
+    assert safe_decode(snap, agents, logits, push=push, push_depth=1) == dict.fromkeys(agents, 0)
+    out = safe_decode(snap, agents, logits, push=push, push_depth=2)
+    assert out == dict.fromkeys(agents, right)
+    assert violations(snap, out, margin_um=1.0) == set()
+
+
+def test_safe_decode_with_pushes_keeps_every_constraint_on_real_states():
+    rng = np.random.default_rng(1)
+    env = oet_gym.parallel_env(bead_counts=(8, 8, 9), backend="kinematic")
+    pushed = 0
+    for seed in range(4):
+        observations, infos = env.reset(seed=seed)
+        for _ in range(4):
+            snap = next(iter(infos.values()))["snapshot"]
+            agents = list(observations)
+            free = free_cells(snap)
+            logits = rng.normal(size=(len(agents), 9)) * 3  # unmasked: moves into beads too
+            push = np.where(rng.random(len(agents)) < 0.3, rng.random(len(agents)) + 0.1, 0.0)
+            out = safe_decode(snap, agents, logits, free, push=push, push_depth=2)
+            assert violations(snap, out, free, margin_um=1.0) == set()
+            plain = safe_decode(snap, agents, logits, free)
+            pushed += out != plain
+            observations, _, _, _, infos = env.step(out)
+    assert pushed > 0  # the pushes changed some joint moves
+
+
 def test_bad_decode_arguments_name_the_problem():
     snap = _snapshot(bead_counts=(2, 0, 0), starts_um=(_um((5, 5)), _um((5, 8))))
     with pytest.raises(ValueError, match="order"):
         safe_decode(snap, list(snap.agent_ids), np.zeros((2, 9)), order="random")
     with pytest.raises(ValueError, match="shape"):
         safe_decode(snap, list(snap.agent_ids), np.zeros((2, 5)))
+    with pytest.raises(ValueError, match="push must have shape"):
+        safe_decode(snap, list(snap.agent_ids), np.zeros((2, 9)), push=np.ones(3))
+    with pytest.raises(ValueError, match="push_depth"):
+        safe_decode(snap, list(snap.agent_ids), np.zeros((2, 9)), push_depth=0)
     model = IHVINGAT(IHVINGATConfig(grid_shape=(16, 16)))
     for kwargs, name in [
         ({"decode": "beam"}, "decode"),
@@ -122,6 +189,8 @@ def test_bad_decode_arguments_name_the_problem():
         ({"path_prior": -1.0}, "path_prior"),
         ({"yield_cost": -1.0}, "yield_cost"),
         ({"decode": "argmax", "path_prior": 1.0}, "path_prior"),
+        ({"push_depth": -1}, "push_depth"),
+        ({"decode": "safe", "stall_yield": True}, "stall_yield"),
     ]:
         with pytest.raises(ValueError, match=name):
             IHVINGATPolicy(model, **kwargs)
@@ -232,16 +301,60 @@ def test_the_stall_rule_gets_a_bead_round_a_wall_the_model_walks_into():
         assert (policy.stats()["actions_replaced"] > 0) is arrives
 
 
+class _Stay:
+    """A stand-in for the model that wants every bead to stay (STOP)."""
+
+    training = False
+    _inference = "eager"
+
+    def eval(self):
+        return self
+
+    def __call__(self, **inputs):
+        import torch
+
+        out = torch.full((1, inputs["positions"].shape[1], 9), -5.0)
+        out[..., 0] = 5.0
+        return out
+
+
+def test_a_stalled_bead_with_stall_yield_still_gives_way():
+    # as in the path-prior test: b stands next to its goal, which lies on a's way; the
+    # model wants both to stay, so after one step both are stalled
+    cfg = dict(
+        SMALL,
+        bead_counts=(2, 0, 0),
+        starts_um=(_um((8, 1)), _um((6, 8))),
+        goals_um=(_um((8, 14)), _um((7, 8))),
+    )
+    moves = {}
+    for stall_yield in (False, True):
+        policy = IHVINGATPolicy(
+            _Stay(), jit=False, decode="safe", stall_patience=1, stall_noise=0.0,
+            path_prior=2.0, yield_cost=2.0, stall_yield=stall_yield,
+        )  # fmt: skip
+        env = oet_gym.parallel_env(**cfg)
+        observations, infos = env.reset(seed=0)
+        policy.reset(seed=0)
+        assert policy.act(observations, infos) == {"ps10_0": 0, "ps10_1": 0}  # not stalled
+        observations, _, _, _, infos = env.step({"ps10_0": 0, "ps10_1": 0})
+        moves[stall_yield] = policy.act(observations, infos)
+    right, down = int(Action.RIGHT), int(Action.DOWN)
+    assert moves[False] == {"ps10_0": right, "ps10_1": down}  # b arrives on a's way
+    assert moves[True] == {"ps10_0": right, "ps10_1": 0}  # b waits for a to pass
+
+
 def test_safe_decoding_with_the_shipped_model_loses_no_bead_and_is_reproducible():
     env = oet_gym.parallel_env(bead_counts=(4, 4, 5), backend="kinematic")
     runs = []
-    for kwargs in ({}, {}, GUIDED, GUIDED):
+    pushing = {**GUIDED, "push_depth": 2}
+    for kwargs in ({}, {}, GUIDED, GUIDED, pushing):
         policy = make_ihvin_gat(decode="safe", **kwargs)
         m = run_episode(env, policy, seed=10_003)
         assert m.escapes == m.collisions == 0, m.summary()
         runs.append((m.steps, m.arrived, m.sum_of_costs, policy.stats()["actions_replaced"]))
     assert runs[0] == runs[1] and runs[2] == runs[3]
-    assert runs[0][1] == runs[2][1] == 13  # all arrive on this seed
+    assert runs[0][1] == runs[2][1] == runs[4][1] == 13  # all arrive on this seed
     assert runs[2] != runs[0]  # the path prior changed the moves
 
 

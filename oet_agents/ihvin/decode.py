@@ -29,7 +29,11 @@ move is still decoded safely.
 The guided decoding (``make_policy("ihvin-gat-guided")``) adds :func:`path_prior` to the
 logits of every bead before the safe decoding: the same static path scores, and a cost
 for ending a move in the way of a bead with further to go, so that a bead near its goal
-lets a passing bead through before it arrives.
+lets a passing bead through before it arrives; its stalled beads follow those scores,
+yield included, with less noise.
+
+:func:`safe_decode` can also let some beads push others out of their way (``push``, as
+PIBT's priority inheritance): the policy offers it to stalled beads (``push_depth``).
 """
 
 from __future__ import annotations
@@ -83,6 +87,8 @@ def safe_decode(
     free: np.ndarray | None = None,
     margin_um: float = 1.0,
     order: str = "confidence",
+    push: np.ndarray | None = None,
+    push_depth: int = 2,
 ) -> dict[AgentID, int]:
     """A conflict-free joint move from per-bead logits (module doc).
 
@@ -97,32 +103,77 @@ def safe_decode(
         margin_um: Added to r_s between two active beads (the expert's planning margin).
         order: ``"confidence"`` (the bead with the most probable move decides first) or
             ``"distance"`` (the bead farthest from its goal first).
+        push: Optional ``(len(agents),)`` priorities of the beads that may push others out
+            of their way (0: may not), as PIBT's priority inheritance: these beads decide
+            first, the highest priority first (then in ``order``), and a move of theirs
+            that is blocked only by beads still to choose, standing where they are, is
+            taken if those beads can all step out of its way first: each takes its own
+            best move other than staying and arriving (in the order of its logits, STOP
+            and ``-inf`` skipped) that keeps the constraints, and may push further beads
+            in turn, up to ``push_depth`` beads deep. If they cannot, the bead tries its
+            next move. A move that arrives does not push.
+        push_depth: How deep a push may chain (1: the beads pushed may not push).
 
     Returns:
         An action for every agent in ``agents``.
 
     Raises:
-        ValueError: for an unknown ``order`` or logits of the wrong shape.
+        ValueError: for an unknown ``order``, logits or ``push`` of the wrong shape, or a
+            ``push_depth`` below 1.
     """
+    logits, push = _check_decode_args(agents, logits, order, push, push_depth)
+    if not len(agents):
+        return {}
+    if free is None:
+        free = free_cells(snapshot)
+    rows = np.array([snapshot.index(a) for a in agents], dtype=np.int64)
+    move = _JointMove(snapshot, rows, logits, free, margin_um)
+    for k in _decode_order(snapshot, rows, logits, order, push).tolist():
+        if move.decided[k]:
+            continue  # pushed out of the way already
+        depth = push_depth if push is not None and push[k] > 0 else 0
+        for action in np.argsort(-logits[k], kind="stable").tolist():
+            if action == 0 or not np.isfinite(logits[k, action]):
+                break  # STOP, or nothing allowed beyond: stay
+            if move.place(k, action, depth):
+                break
+        move.decided[k] = True
+    out = {a: int(v) for a, v in zip(agents, move.chosen.tolist(), strict=True)}
+    return _hold_sealing(snapshot, out, free, margin_um)
+
+
+def _check_decode_args(
+    agents: Sequence[AgentID],
+    logits: np.ndarray,
+    order: str,
+    push: np.ndarray | None,
+    push_depth: int,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """:func:`safe_decode`'s logits and push as float arrays, checked."""
     if order not in ORDERS:
         raise ValueError(f"safe_decode: order must be one of {ORDERS}, got {order!r}")
     logits = np.asarray(logits, dtype=np.float64)
     if logits.shape != (len(agents), len(ACTION_DELTAS)):
         raise ValueError(f"safe_decode: logits must have shape ({len(agents)}, "
                          f"{len(ACTION_DELTAS)}), got {logits.shape}")  # fmt: skip
-    if not len(agents):
-        return {}
-    if free is None:
-        free = free_cells(snapshot)
-    h, w = snapshot.grid_shape
-    rows = np.array([snapshot.index(a) for a in agents], dtype=np.int64)
-    present = np.flatnonzero((snapshot.status == ACTIVE) | (snapshot.status == ARRIVED))
-    start = cell_centres(snapshot.cells, snapshot.cell_um)
-    end = start.copy()  # beads still to choose stand where they are
-    from oet_agents.shield import pair_limits
+    if push is not None:
+        push = np.asarray(push, dtype=np.float64)
+        if push.shape != (len(agents),):
+            raise ValueError(f"safe_decode: push must have shape ({len(agents)},), "
+                             f"got {push.shape}")  # fmt: skip
+    if not isinstance(push_depth, int) or push_depth < 1:
+        raise ValueError(f"safe_decode: push_depth must be an int >= 1, got {push_depth!r}")
+    return logits, push
 
-    limit = pair_limits(snapshot, margin_um)
-    cells_end = snapshot.cells.copy()
+
+def _decode_order(
+    snapshot: TaskSnapshot,
+    rows: np.ndarray,
+    logits: np.ndarray,
+    order: str,
+    push: np.ndarray | None,
+) -> np.ndarray:
+    """The order in which :func:`safe_decode`'s beads choose (indices into ``rows``)."""
     if order == "confidence":
         top = logits.max(axis=1)
         top = np.where(np.isfinite(top), top, 0.0)
@@ -132,25 +183,74 @@ def safe_decode(
     else:
         gap = snapshot.cells[rows] - snapshot.goals[rows]
         priority = np.argsort(-np.abs(gap).max(axis=1), kind="stable")
-    chosen = np.zeros(len(agents), dtype=np.int64)
-    for k in priority.tolist():
-        i = int(rows[k])
-        others = present[present != i]
-        for action in np.argsort(-logits[k], kind="stable").tolist():
-            if action == 0 or not np.isfinite(logits[k, action]):
-                break  # STOP, or nothing allowed beyond: stay
-            r, c = snapshot.cells[i] + ACTION_DELTAS[action]
-            if not (0 <= r < h and 0 <= c < w) or not free[snapshot.agent_types[i], r, c]:
+    if push is not None:  # the pushers first, the highest priority first
+        priority = priority[np.argsort(-push[priority], kind="stable")]
+    return priority
+
+
+class _JointMove:
+    """The joint move :func:`safe_decode` builds: the moves chosen so far, and pushes."""
+
+    def __init__(
+        self,
+        snapshot: TaskSnapshot,
+        rows: np.ndarray,
+        logits: np.ndarray,
+        free: np.ndarray,
+        margin_um: float,
+    ) -> None:
+        from oet_agents.shield import pair_limits
+
+        self.snapshot, self.rows, self.logits, self.free = snapshot, rows, logits, free
+        self.present = np.flatnonzero((snapshot.status == ACTIVE) | (snapshot.status == ARRIVED))
+        self.start = cell_centres(snapshot.cells, snapshot.cell_um)
+        self.end = self.start.copy()  # beads still to choose stand where they are
+        self.limit = pair_limits(snapshot, margin_um)
+        self.chosen = np.zeros(len(rows), dtype=np.int64)
+        self.decided = np.zeros(len(rows), dtype=bool)
+        self.slot = np.full(snapshot.n_agents, -1, dtype=np.int64)  # bead row -> agent row
+        self.slot[rows] = np.arange(len(rows))
+
+    def place(self, k: int, action: int, depth: int) -> bool:
+        """Take move ``action`` for bead ``k`` if it is safe, pushing ``depth`` deep."""
+        snap = self.snapshot
+        i = int(self.rows[k])
+        r, c = snap.cells[i] + ACTION_DELTAS[action]
+        h, w = snap.grid_shape
+        if not (0 <= r < h and 0 <= c < w) or not self.free[snap.agent_types[i], r, c]:
+            return False
+        to = cell_centres(np.array([[r, c]]), snap.cell_um)[0]
+        others = self.present[self.present != i]
+        d = min_distance_during_moves(self.start[i], to, self.start[others], self.end[others])
+        blocked = self.slot[others[d < self.limit[i, others]]]
+        if blocked.size and (
+            depth <= 0
+            or np.any(blocked < 0)  # an arrived bead, or one not in this decoding
+            or self.decided[blocked].any()
+            or (r, c) == tuple(snap.goals[i])  # an arrival does not push
+        ):
+            return False
+        saved = (self.end.copy(), self.chosen.copy(), self.decided.copy()) if blocked.size else None
+        self.chosen[k], self.end[i], self.decided[k] = action, to, True
+        for j in blocked.tolist():  # push: each must step out of the way
+            if not self.decided[j] and not self._step_aside(j, depth - 1):
+                assert saved is not None
+                self.end[:], self.chosen[:], self.decided[:] = saved
+                return False
+        return True
+
+    def _step_aside(self, j: int, depth: int) -> bool:
+        """Move pushed bead ``j``: its best move other than staying and arriving."""
+        here = self.snapshot.cells[self.rows[j]]
+        goal = self.snapshot.goals[self.rows[j]]
+        for a in np.argsort(-self.logits[j], kind="stable").tolist():
+            if a == 0 or not np.isfinite(self.logits[j, a]):
                 continue
-            to = cell_centres(np.array([[r, c]]), snapshot.cell_um)[0]
-            d = min_distance_during_moves(start[i], to, start[others], end[others])
-            if np.all(d >= limit[i, others]):
-                chosen[k] = action
-                end[i] = to
-                cells_end[i] = (r, c)
-                break
-    out = {a: int(v) for a, v in zip(agents, chosen.tolist(), strict=True)}
-    return _hold_sealing(snapshot, out, free, margin_um)
+            if np.array_equal(here + ACTION_DELTAS[a], goal):
+                continue  # arriving could seal a goal off: a pushed bead steps aside
+            if self.place(j, a, depth):
+                return True
+        return False
 
 
 def _hold_sealing(

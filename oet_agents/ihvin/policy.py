@@ -39,9 +39,15 @@ _ACTIVE = 0
 #: The decodings :class:`IHVINGATPolicy` offers.
 DECODES = ("argmax", "safe")
 #: The safe decoding's options of ``make_policy("ihvin-gat-guided")``: the model's logits
-#: plus twice the static shortest-path scores, and a two-cell yield (chosen on validation
-#: seeds 20000-20019, docs/ihvin_gat.md).
-GUIDED: dict[str, float] = {"path_prior": 2.0, "yield_cost": 2.0}
+#: plus twice the static shortest-path scores, a two-cell yield, and stalled beads that
+#: follow the same scores with their yield and half a cell of noise (chosen on validation
+#: seeds 20000-20119, docs/ihvin_gat.md).
+GUIDED: dict[str, float | bool] = {
+    "path_prior": 2.0,
+    "yield_cost": 2.0,
+    "stall_yield": True,
+    "stall_noise": 0.5,
+}
 
 #: File name (in ``oet_agents/checkpoints/``) of the checkpoint that ships with the package.
 SHIPPED = "ihvin-gat-18.pt"
@@ -87,6 +93,8 @@ class IHVINGATPolicy:
         path_prior: float = 0.0,
         yield_cost: float = 0.0,
         yield_horizon: int = 6,
+        push_depth: int = 0,
+        stall_yield: bool = False,
     ) -> None:
         """Wrap ``model`` (put in eval mode; it is not copied).
 
@@ -124,6 +132,16 @@ class IHVINGATPolicy:
                 no yielding.
             yield_horizon: How many cells of the other bead's path count as in its way
                 (an arrival counts along the whole path).
+            push_depth: With ``decode="safe"`` and a stall rule: a stalled bead may push
+                the beads in its way off it, ``push_depth`` deep (PIBT's priority
+                inheritance, :func:`~oet_agents.ihvin.decode.safe_decode`'s ``push``; the
+                stalled bead farthest from its goal first); its moves then include those
+                the action mask forbids only because an active bead stands there. 0: no
+                pushing.
+            stall_yield: With ``path_prior``: order a stalled bead's moves by the path
+                prior with its yield costs (plus ``stall_noise``) instead of by
+                :func:`~oet_agents.ihvin.decode.detour_scores` (the path alone), so that a
+                stalled bead near its goal still gives way to a bead with further to go.
 
         Raises:
             ValueError: for an unknown ``decode`` or ``order``, a negative margin, noise,
@@ -152,6 +170,12 @@ class IHVINGATPolicy:
         if not isinstance(yield_horizon, int) or yield_horizon < 0:
             raise ValueError(f"IHVINGATPolicy: yield_horizon must be an int >= 0, "
                              f"got {yield_horizon!r}")  # fmt: skip
+        if not isinstance(push_depth, int) or push_depth < 0:
+            raise ValueError(f"IHVINGATPolicy: push_depth must be an int >= 0, "
+                             f"got {push_depth!r}")  # fmt: skip
+        if stall_yield and not path_prior > 0:
+            raise ValueError("IHVINGATPolicy: stall_yield needs path_prior > 0 (it orders "
+                             "stalled beads by the path prior)")  # fmt: skip
         if path_prior > 0 and decode != "safe":
             raise ValueError("IHVINGATPolicy: path_prior needs decode='safe' (the argmax "
                              f"decoding is the model's own), got decode={decode!r}")  # fmt: skip
@@ -165,6 +189,8 @@ class IHVINGATPolicy:
         self.path_prior = float(path_prior)
         self.yield_cost = float(yield_cost)
         self.yield_horizon = int(yield_horizon)
+        self.push_depth = int(push_depth)
+        self.stall_yield = bool(stall_yield)
         self.reset()
 
     @classmethod
@@ -184,17 +210,20 @@ class IHVINGATPolicy:
         self._free: dict = {}  # the free cells of the last arrival state (free_cells)
 
     def _stalled(self, snapshot: Any, agents: list[AgentID]) -> np.ndarray:
-        """Per agent: no new best distance to its goal for ``stall_patience`` steps."""
+        """Per agent: steps without a new best distance to its goal, if stalled, else 0.
+
+        A bead is stalled after ``stall_patience`` such steps.
+        """
         from oet_agents.shield import steps_without_progress
 
-        out = np.zeros(len(agents), dtype=bool)
+        out = np.zeros(len(agents), dtype=np.int64)
         if self.stall_patience is None:
             return out
         for k, a in enumerate(agents):
             i = snapshot.index(a)
             dist = float(np.abs(snapshot.cells[i] - snapshot.goals[i]).max())  # Chebyshev
-            out[k] = steps_without_progress(self._best, snapshot, a, dist) >= self.stall_patience
-        return out
+            out[k] = steps_without_progress(self._best, snapshot, a, dist)
+        return np.where(out >= self.stall_patience, out, 0)
 
     def stats(self) -> dict[str, float]:
         """The counters as a dict (``oet_agents.evaluate`` stores it per episode)."""
@@ -227,7 +256,7 @@ class IHVINGATPolicy:
         if self.model.training:  # eval() walks every submodule, a cost on every step
             self.model.eval()
         inputs = inputs_from_env({a: observations[a] for a in active}, infos)
-        logits = self.model(**inputs)[0]
+        logits = raw = self.model(**inputs)[0]
         masks = np.stack(
             [
                 np.asarray(infos[a].get("action_mask", observations[a]["action_mask"]))
@@ -244,33 +273,62 @@ class IHVINGATPolicy:
 
             free = free_cells(snapshot, self._free)
             scores = logits.numpy().astype(np.float64)
+            unmasked = raw.numpy().astype(np.float64)
+            prior = None
             if self.path_prior > 0:
                 prior = path_prior(
                     snapshot,
                     active,
-                    scores,
+                    unmasked if self.push_depth else scores,
                     free,
                     self.yield_cost,
                     horizon=self.yield_horizon,
                     margin_um=self.margin_um,
                     graphs=self._graphs,
                 )
-                top = prior.max(axis=1, keepdims=True)
+                masked = np.where(np.isfinite(scores), prior, -np.inf)
+                top = masked.max(axis=1, keepdims=True)
                 ok = np.isfinite(top[:, 0])
-                scores[ok] = scores[ok] + self.path_prior * (prior[ok] - top[ok])
-            stalled = self._stalled(snapshot, active)
-            if stalled.any():
+                scores[ok] = scores[ok] + self.path_prior * (masked[ok] - top[ok])
+            stalls = self._stalled(snapshot, active)
+            stalled = stalls > 0
+            if stalled.any() and self.stall_yield and prior is not None:
+                sub = prior[stalled].copy()  # the path prior with yielding, not the logits
+                if not self.push_depth:
+                    sub[~np.isfinite(scores[stalled])] = -np.inf
+                if self.stall_noise > 0:
+                    sub = sub + self.stall_noise * self._rng.gumbel(size=sub.shape)
+                scores[stalled] = sub
+            elif stalled.any():
+                gate = scores[stalled]
+                if self.push_depth:  # moves into active beads' cells: pushes
+                    gate = np.where(np.isfinite(gate), gate, unmasked[stalled])
                 scores[stalled] = detour_scores(
                     snapshot,
                     [a for a, s in zip(active, stalled, strict=True) if s],
-                    scores[stalled],
+                    gate,
                     free,
                     rng=self._rng,
                     noise=self.stall_noise,
                     graphs=self._graphs,
                 )
+            push = None
+            if self.push_depth and stalled.any():
+                # the farthest from its goal first (it has the right of way, as in the
+                # yield rule), then the longest stalled, then the first row
+                rows = [snapshot.index(a) for a in active]
+                gap = np.abs(snapshot.cells[rows] - snapshot.goals[rows]).max(axis=1)
+                tie = np.linspace(1e-4, 0.0, len(active), endpoint=False)
+                push = np.where(stalled, 1.0 + gap + 1e-3 * np.minimum(stalls, 999) + tie, 0.0)
             chosen = safe_decode(
-                snapshot, active, scores, free, margin_um=self.margin_um, order=self.order
+                snapshot,
+                active,
+                scores,
+                free,
+                margin_um=self.margin_um,
+                order=self.order,
+                push=push,
+                push_depth=max(self.push_depth, 1),
             )
         self.actions_total += len(active)
         self.actions_replaced += sum(chosen[a] != greedy[a] for a in active)
@@ -289,6 +347,8 @@ def make_ihvin_gat(
     path_prior: float = 0.0,
     yield_cost: float = 0.0,
     yield_horizon: int = 6,
+    push_depth: int = 0,
+    stall_yield: bool = False,
     **expert_kwargs: Any,
 ) -> Any:
     """``make_policy("ihvin-gat", path=..., shield=...)``: a trained checkpoint's policy.
@@ -306,6 +366,8 @@ def make_ihvin_gat(
         path_prior: The safe decoding's shortest-path prior (:class:`IHVINGATPolicy`).
         yield_cost: The path prior's yield cost (:class:`IHVINGATPolicy`).
         yield_horizon: The path prior's yield horizon (:class:`IHVINGATPolicy`).
+        push_depth: How deep a stalled bead may push others (:class:`IHVINGATPolicy`).
+        stall_yield: Stalled beads follow the path prior with yielding (:class:`IHVINGATPolicy`).
         expert: The shield's expert.
         **expert_kwargs: Passed to the expert.
 
@@ -322,6 +384,8 @@ def make_ihvin_gat(
         path_prior=path_prior,
         yield_cost=yield_cost,
         yield_horizon=yield_horizon,
+        push_depth=push_depth,
+        stall_yield=stall_yield,
     )
     if not shield:
         return policy
