@@ -117,9 +117,10 @@ class IHVINGATPolicy:
                 :func:`~oet_agents.ihvin.decode.detour_scores` (along its shortest path
                 around the static obstacles, with ``stall_noise``) instead of the logits,
                 and still kept safe. None: never.
-            stall_noise: Scale of the Gumbel noise on a stalled bead's detour scores (in
-                cells of path; seeded by :meth:`reset`): it breaks the symmetry of two
-                stalled beads that would otherwise swap back and forth.
+            stall_noise: Scale of the Gumbel noise on a stalled bead's scores (its detour
+                scores, or with ``stall_yield`` the path prior; in cells of path; seeded
+                by :meth:`reset`): it breaks the symmetry of two stalled beads that would
+                otherwise swap back and forth.
             path_prior: With ``decode="safe"``: add ``path_prior`` times the static
                 shortest-path scores of :func:`~oet_agents.ihvin.decode.path_prior` (minus
                 the path cost after the move, in cells, relative to the best move) to the
