@@ -51,25 +51,34 @@ def test_two_beads_stepping_towards_each_other_the_surer_one_moves():
     assert safe_decode(snap, [b, a], logits[::-1], margin_um=1.0) == out
 
 
+def _walk_real_states(decide, episodes=4, steps=4):
+    """Step a 25-bead kinematic env with ``decide(observations, snapshot)``'s joint moves."""
+    env = oet_gym.parallel_env(bead_counts=(8, 8, 9), backend="kinematic")
+    for seed in range(episodes):
+        observations, infos = env.reset(seed=seed)
+        for _ in range(steps):
+            snap = next(iter(infos.values()))["snapshot"]
+            observations, _, _, _, infos = env.step(decide(observations, snap))
+
+
 def test_safe_decode_keeps_every_constraint_on_real_states():
     rng = np.random.default_rng(0)
-    env = oet_gym.parallel_env(bead_counts=(8, 8, 9), backend="kinematic")
-    checked = 0
-    for seed in range(4):
-        observations, infos = env.reset(seed=seed)
-        for _ in range(4):
-            snap = next(iter(infos.values()))["snapshot"]
-            agents = list(observations)
-            masks = np.stack([observations[x]["action_mask"] for x in agents]).astype(bool)
-            logits = np.where(masks, rng.normal(size=masks.shape) * 3, NEG)
-            logits[:, 0] = rng.normal(size=len(agents))
-            out = safe_decode(snap, agents, logits, margin_um=1.0)
-            assert set(out) == set(agents)
-            assert violations(snap, out, margin_um=1.0) == set()
-            greedy = dict(zip(agents, logits.argmax(1).tolist(), strict=True))
-            checked += bool(violations(snap, greedy, margin_um=1.0))
-            observations, _, _, _, infos = env.step(out)
-    assert checked > 0  # the greedy joint moves did break r_s somewhere
+    checked = []
+
+    def decide(observations, snap):
+        agents = list(observations)
+        masks = np.stack([observations[x]["action_mask"] for x in agents]).astype(bool)
+        logits = np.where(masks, rng.normal(size=masks.shape) * 3, NEG)
+        logits[:, 0] = rng.normal(size=len(agents))
+        out = safe_decode(snap, agents, logits, margin_um=1.0)
+        assert set(out) == set(agents)
+        assert violations(snap, out, margin_um=1.0) == set()
+        greedy = dict(zip(agents, logits.argmax(1).tolist(), strict=True))
+        checked.append(bool(violations(snap, greedy, margin_um=1.0)))
+        return out
+
+    _walk_real_states(decide)
+    assert any(checked)  # the greedy joint moves did break r_s somewhere
 
 
 def test_free_cells_are_cached_per_arrival_state():
@@ -151,22 +160,20 @@ def test_a_push_chains_as_deep_as_push_depth():
 
 def test_safe_decode_with_pushes_keeps_every_constraint_on_real_states():
     rng = np.random.default_rng(1)
-    env = oet_gym.parallel_env(bead_counts=(8, 8, 9), backend="kinematic")
-    pushed = 0
-    for seed in range(4):
-        observations, infos = env.reset(seed=seed)
-        for _ in range(4):
-            snap = next(iter(infos.values()))["snapshot"]
-            agents = list(observations)
-            free = free_cells(snap)
-            logits = rng.normal(size=(len(agents), 9)) * 3  # unmasked: moves into beads too
-            push = np.where(rng.random(len(agents)) < 0.3, rng.random(len(agents)) + 0.1, 0.0)
-            out = safe_decode(snap, agents, logits, free, push=push, push_depth=2)
-            assert violations(snap, out, free, margin_um=1.0) == set()
-            plain = safe_decode(snap, agents, logits, free)
-            pushed += out != plain
-            observations, _, _, _, infos = env.step(out)
-    assert pushed > 0  # the pushes changed some joint moves
+    pushed = []
+
+    def decide(observations, snap):
+        agents = list(observations)
+        free = free_cells(snap)
+        logits = rng.normal(size=(len(agents), 9)) * 3  # unmasked: moves into beads too
+        push = np.where(rng.random(len(agents)) < 0.3, rng.random(len(agents)) + 0.1, 0.0)
+        out = safe_decode(snap, agents, logits, free, push=push, push_depth=2)
+        assert violations(snap, out, free, margin_um=1.0) == set()
+        pushed.append(out != safe_decode(snap, agents, logits, free))
+        return out
+
+    _walk_real_states(decide)
+    assert any(pushed)  # the pushes changed some joint moves
 
 
 def test_bad_decode_arguments_name_the_problem():
