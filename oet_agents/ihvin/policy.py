@@ -274,13 +274,14 @@ class IHVINGATPolicy:
 
             free = free_cells(snapshot, self._free)
             scores = logits.numpy().astype(np.float64)
-            unmasked = raw.numpy().astype(np.float64)
+            # moves into active beads' cells, which pushes may take (else unused)
+            unmasked = raw.numpy().astype(np.float64) if self.push_depth else scores
             prior = None
             if self.path_prior > 0:
                 prior = path_prior(
                     snapshot,
                     active,
-                    unmasked if self.push_depth else scores,
+                    unmasked,
                     free,
                     self.yield_cost,
                     horizon=self.yield_horizon,
@@ -302,7 +303,7 @@ class IHVINGATPolicy:
                 scores[stalled] = sub
             elif stalled.any():
                 gate = scores[stalled]
-                if self.push_depth:  # moves into active beads' cells: pushes
+                if self.push_depth:
                     gate = np.where(np.isfinite(gate), gate, unmasked[stalled])
                 scores[stalled] = detour_scores(
                     snapshot,
