@@ -111,9 +111,10 @@ def forward_times(
     """Forward time (ms, best and median of ``repeats``) on synthetic scenes, per bead count.
 
     The modes run alternately, call by call, so all see the same machine load: ``"eager"``
-    (plain PyTorch), ``"jit-batch"`` (the per-bead branches as frozen TorchScript graphs,
-    :meth:`IHVINGAT.compile_for_inference`, on the whole batch with ``threads`` intra-op
-    threads) and ``"jit"`` (the same graphs with the beads split over the threads, one
+    (plain PyTorch, ``threads`` intra-op threads), ``"jit-1"`` (the per-bead branches as
+    frozen TorchScript graphs, :meth:`IHVINGAT.compile_for_inference`, all beads on the
+    calling thread; a compiled pass always runs with one intra-op thread) and ``"jit"``
+    (the same graphs with the beads split over the ``threads`` threads, one
     single-threaded chunk each: what :class:`IHVINGATPolicy` runs).
     """
     import torch
@@ -127,7 +128,7 @@ def forward_times(
     jit = IHVINGAT.load(path)
     jit.compile_for_inference()
     split = ihvin_model.MIN_BEADS_PER_THREAD
-    modes = (("eager", eager, split), ("jit-batch", jit, 1 << 30), ("jit", jit, split))
+    modes = (("eager", eager, split), ("jit-1", jit, 1 << 30), ("jit", jit, split))
     h, w = eager.config.grid_shape
     gen = torch.Generator().manual_seed(0)
     out: dict = {}

@@ -426,3 +426,40 @@ def test_compiled_forward_split_over_threads_gives_the_same_logits():
         assert torch.get_num_threads() == 2  # restored after the split
     finally:
         torch.set_num_threads(before)
+
+
+def test_compiled_forward_runs_on_one_intra_op_thread_and_restores_the_count():
+    # An intra-op worker woken by any op of the pass would spin on the core that the
+    # second chunk of beads runs on; the whole compiled pass keeps to one intra-op thread.
+    model, eager = make_model(seed=8), make_model(seed=8)
+    assert model.compile_for_inference()
+    assert model._inference is not None
+    hvin, resnet = model._inference
+    seen: list[int] = []
+
+    def counting_hvin(x):
+        seen.append(torch.get_num_threads())
+        return hvin(x)
+
+    model._inference = (counting_hvin, resnet)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        inp = scene(1, 25, seed=9)
+        with torch.inference_mode():
+            model(**inp)
+            assert seen == [1, 1]  # two chunks, both single-threaded
+            seen.clear()
+            big = scene(1, 40, seed=9)
+            torch.testing.assert_close(model(**big), eager(**big), rtol=1e-5, atol=1e-5)
+            assert seen == [1] * 4  # each chunk of 20 beads in two calls of 10
+            bad = dict(inp, mask=torch.ones(1, 3, dtype=torch.bool))
+            with pytest.raises(ValueError, match="mask"):
+                model(**bad)
+        assert torch.get_num_threads() == 2  # restored, also after the error
+        with torch.no_grad():  # eager outside eval-without-grad: no split, no change
+            model.train()
+            model(**inp)
+        assert seen == [1] * 4 and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

@@ -324,6 +324,10 @@ class GraphAttentionLayer(nn.Module):
 # ---------------------------------------------------------------------------- inference
 #: Fewest beads per thread for which :func:`_per_bead_parallel` splits the batch.
 MIN_BEADS_PER_THREAD = 4
+#: Most beads per call of the compiled branches; larger chunks go in pieces. On the 2-core
+#: VM (2 MiB of L2 per core) the ResNet branch took 0.41 ms per bead in calls of 12–13
+#: beads, 0.51–0.54 ms for 16–26 and 0.84 ms for 50 (``docs/ihvin_gat.md``).
+MAX_BEADS_PER_CALL = 13
 _pool: ThreadPoolExecutor | None = None
 _pool_key = (0, 0)  # (process id, workers): a forked child has none of the parent's threads
 
@@ -333,34 +337,63 @@ def _one_thread() -> None:
 
 
 def _per_bead_parallel(
-    fn: Callable[[Tensor], tuple[Tensor | None, ...]], maps: Tensor
+    fn: Callable[[Tensor], tuple[Tensor | None, ...]], maps: Tensor, threads: int
 ) -> tuple[Tensor | None, ...]:
-    """``fn(maps)``, computed on the beads split into one chunk per torch thread, at once.
+    """``fn(maps)``, computed on the beads split into one chunk per thread, at once.
 
-    Each chunk runs single-threaded on its own OS thread (the frozen graphs release the
-    GIL), which on two cores beats two intra-op threads on the whole batch: the per-bead
-    convolutions are small, and intra-op threads synchronise after every one. The result
-    is the same as ``fn(maps)`` on the whole batch (every bead is computed alone; GroupNorm
-    never mixes beads). Falls back to one call when there is one thread or few beads.
+    Called with one intra-op thread (see :meth:`IHVINGAT.forward`); ``threads`` is the
+    caller's torch thread count. Each chunk runs single-threaded on its own OS thread (the
+    frozen graphs release the GIL), which on two cores beats two intra-op threads on the
+    whole batch: the per-bead convolutions are small, and intra-op threads synchronise
+    after every one. The result is the same as ``fn(maps)`` on the whole batch (every bead
+    is computed alone; GroupNorm never mixes beads). With one thread or few beads, all
+    chunks run on the calling thread. Each thread's share goes in calls of at most
+    :data:`MAX_BEADS_PER_CALL` beads, whose tensors stay in the core's cache.
     """
     global _pool, _pool_key
-    k = min(torch.get_num_threads(), maps.shape[0] // MIN_BEADS_PER_THREAD)
+    k = min(threads, maps.shape[0] // MIN_BEADS_PER_THREAD)
     if k < 2:
-        return fn(maps)
+        return _in_pieces(fn, maps)
     if _pool is None or _pool_key != (os.getpid(), k - 1):
         if _pool is not None and _pool_key[0] == os.getpid():
             _pool.shutdown(wait=False)
         _pool = ThreadPoolExecutor(k - 1, thread_name_prefix="ihvin", initializer=_one_thread)
         _pool_key = (os.getpid(), k - 1)
     chunks = maps.tensor_split(k)
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        futures = [_pool.submit(fn, chunk) for chunk in chunks[1:]]
-        parts = [fn(chunks[0])] + [f.result() for f in futures]
-    finally:
-        torch.set_num_threads(before)
+    futures = [_pool.submit(_in_pieces, fn, chunk) for chunk in chunks[1:]]
+    parts = [_in_pieces(fn, chunks[0])] + [f.result() for f in futures]
+    return _cat(parts)
+
+
+def _in_pieces(
+    fn: Callable[[Tensor], tuple[Tensor | None, ...]], maps: Tensor
+) -> tuple[Tensor | None, ...]:
+    """``fn(maps)`` in calls of at most :data:`MAX_BEADS_PER_CALL` beads (cache-sized)."""
+    pieces = -(-maps.shape[0] // MAX_BEADS_PER_CALL)
+    if pieces <= 1:
+        return fn(maps)
+    return _cat([fn(piece) for piece in maps.tensor_split(pieces)])
+
+
+def _cat(parts: list[tuple[Tensor | None, ...]]) -> tuple[Tensor | None, ...]:
     return tuple(None if o[0] is None else torch.cat(o) for o in zip(*parts, strict=True))
+
+
+class _IntraOpThreads:
+    """``with _IntraOpThreads(n):`` runs the block with ``n`` torch intra-op threads."""
+
+    def __init__(self, n: int) -> None:
+        self.n, self.before = n, n
+
+    def __enter__(self) -> int:
+        self.before = torch.get_num_threads()
+        if self.before != self.n:
+            torch.set_num_threads(self.n)
+        return self.before
+
+    def __exit__(self, *exc: object) -> None:
+        if self.before != self.n:
+            torch.set_num_threads(self.before)
 
 
 # ---------------------------------------------------------------------------- the model
@@ -513,13 +546,19 @@ class IHVINGAT(nn.Module):
         state.pop("_inference", None)
         return state
 
-    def node_features(self, maps: Tensor) -> Tensor:
+    def _compiled(self) -> bool:
+        """Whether a call now runs the compiled inference graphs."""
+        return self._inference is not None and not self.training and not torch.is_grad_enabled()
+
+    def node_features(self, maps: Tensor, threads: int = 1) -> Tensor:
         """Per-bead features of ``maps (M, 3, H, W)``.
 
         ``(M, node_dim)`` for the graph variants, ``(M, 9)`` logits for the single-target ones.
+        With the compiled graphs, the beads are split over ``threads`` OS threads, in
+        calls of at most :data:`MAX_BEADS_PER_CALL` beads (:func:`_per_bead_parallel`).
         """
         c = self.config
-        fast = self._inference is not None and not self.training and not torch.is_grad_enabled()
+        fast = self._compiled()
         hvin, resnet = self._inference if fast and self._inference else (self.hvin, self.resnet)
         h, w = maps.shape[-2:]
         r0, c0 = h // 2, w // 2
@@ -530,7 +569,7 @@ class IHVINGAT(nn.Module):
             q = hvin(x) if fast else hvin(x)[:, :, patch[0], patch[1]]
             return q.flatten(1), (resnet(x) if resnet is not None else None)
 
-        local, feature2 = _per_bead_parallel(branches, maps) if fast else branches(maps)
+        local, feature2 = _per_bead_parallel(branches, maps, threads) if fast else branches(maps)
         assert local is not None
         if feature2 is not None and self.feature2_proj is not None:
             local = torch.cat([local, self.feature2_proj(feature2)], dim=1)
@@ -561,7 +600,26 @@ class IHVINGAT(nn.Module):
 
         Raises:
             ValueError: on inconsistent shapes or missing graph inputs.
+
+        With the compiled graphs (:meth:`compile_for_inference`) the whole pass runs with
+        one intra-op thread, the beads split over the caller's torch threads instead: an
+        intra-op worker woken by any op of the pass stays spinning on its core for a while
+        afterwards (OpenMP's wait policy), where the second chunk of beads has to run.
         """
+        if not self._compiled():
+            return self._forward(maps, positions, types, mask, safe_distances, threads=1)
+        with _IntraOpThreads(1) as threads:
+            return self._forward(maps, positions, types, mask, safe_distances, threads)
+
+    def _forward(
+        self,
+        maps: Tensor,
+        positions: Tensor | None,
+        types: Tensor | None,
+        mask: Tensor | None,
+        safe_distances: Tensor | None,
+        threads: int,
+    ) -> Tensor:
         c = self.config
         if maps.dim() != 5 or tuple(maps.shape[2:]) != (3, *c.grid_shape):
             raise ValueError(
@@ -574,7 +632,7 @@ class IHVINGAT(nn.Module):
         if tuple(mask.shape) != (b, n):
             raise ValueError(f"mask must be ({b}, {n}), got {tuple(mask.shape)}")
         mask = mask.bool()
-        feats = self.node_features(maps[mask])
+        feats = self.node_features(maps[mask], threads)
         nodes = feats.new_zeros(b, n, feats.shape[-1])
         nodes[mask] = feats
         if not c.uses_graph:
