@@ -376,3 +376,43 @@ def test_ihvin_gat_safe_by_name():
     assert make_policy("ihvin-gat-guided", yield_cost=0.0).yield_cost == 0.0
     with pytest.raises(ValueError, match="ihvin-gat-safe"):
         make_policy("ihvin-gat-sfe")  # the message lists the known names
+
+
+def test_an_arrival_that_seals_is_decoded_again_when_holding_it_breaks_r_s():
+    import dataclasses
+
+    from oet_agents.ihvin.decode import _decode_once, _hold_sealing
+    from oet_agents.shield import sealing_arrivals
+
+    # A wall in column 6 with one gap at row 8. Bead a (ps10) stands at the gap's mouth,
+    # the gap is its goal; bead b (ps15) must get through the gap to its goal behind the
+    # wall, so a must not arrive first. Bead c (ps15) decides after a and steps left to
+    # 30 µm from the gap, which is safe from a arriving but 20 µm < 24.3 µm from a held
+    # back at (8, 7): holding a after the decoding would break r_s.
+    snap = _snapshot(
+        bead_counts=(1, 2, 0),
+        obstacle_cells=tuple((r, 6) for r in range(16) if r != 8),
+        starts_um=(_um((8, 7)), _um((3, 12)), _um((8, 10))),
+        goals_um=(_um((8, 6)), _um((8, 2)), _um((14, 14))),
+    )
+    at = {tuple(int(x) for x in snap.cells[i]): i for i in range(snap.n_agents)}
+    goals = {(8, 7): (8, 6), (3, 12): (8, 2), (8, 10): (14, 14)}  # fix the assignment
+    snap = dataclasses.replace(
+        snap, goals=np.array([goals[tuple(int(x) for x in c)] for c in snap.cells])
+    )
+    a, b, c = (snap.agent_ids[at[cell]] for cell in ((8, 7), (3, 12), (8, 10)))
+    left = int(Action.LEFT)
+    logits = _logits([left], [], [left])
+    logits[0, left] = 5.0  # a decides first, c second
+    logits[2, left] = 4.0
+    agents = [a, b, c]
+    free = free_cells(snap)
+    rows = np.array([snap.index(x) for x in agents])
+    first = dict(zip(agents, _decode_once(logits, snap, rows, free, 1.0, "confidence", None, 2)))
+    assert first == {a: left, b: 0, c: left}
+    assert sealing_arrivals(snap, first, free) == {a, b, c}  # b or c: one is cut off
+    assert _hold_sealing(snap, first, free, 1.0) == (None, [a])  # holding a breaks r_s
+    out = safe_decode(snap, agents, logits, free, margin_um=1.0)
+    assert out == {a: 0, b: 0, c: 0}  # decoded again with a's arrival forbidden
+    assert sealing_arrivals(snap, out, free) == set()
+    assert violations(snap, out, free, margin_um=1.0) == set()

@@ -16,8 +16,10 @@ The priority order is the model's confidence (the largest probability first): a 
 whose move the model is sure of goes first, an unsure one adapts to it.
 
 Arrivals that would wall a bead of the same type off from every free goal
-(:func:`oet_agents.shield.sealing_arrivals`) are held back for the step when holding
-them keeps the joint move safe.
+(:func:`oet_agents.shield.sealing_arrivals`) are held back for the step; where holding
+them would break r_s (a bead already chose a move next to the cell one of them would
+stay on), the step is decoded again with those arrivals forbidden (up to
+:data:`SEALING_RETRIES` times).
 
 A decentralised policy can also stall: a bead that walks into a wall of arrived beads
 again and again, or two beads that keep giving way to each other in a corridor.
@@ -127,6 +129,38 @@ def safe_decode(
     if free is None:
         free = free_cells(snapshot)
     rows = np.array([snapshot.index(a) for a in agents], dtype=np.int64)
+    args = (snapshot, rows, free, margin_um, order, push, push_depth)
+    out = dict(zip(agents, _decode_once(logits, *args).tolist(), strict=True))
+    for _ in range(SEALING_RETRIES):
+        held, arriving = _hold_sealing(snapshot, out, free, margin_um)
+        if held is not None:
+            return held
+        # Holding the sealing arrivals back breaks r_s (a bead already chose a move
+        # next to the cell one of them would stay on): decode again without them.
+        logits = logits.copy()
+        where = {a: k for k, a in enumerate(agents)}
+        for a in arriving:
+            logits[where[a], out[a]] = -np.inf
+        out = dict(zip(agents, _decode_once(logits, *args).tolist(), strict=True))
+    return out
+
+
+#: How often :func:`safe_decode` decodes a step again without the arrivals that seal a
+#: goal off, when holding them back after the decoding would break a constraint.
+SEALING_RETRIES = 3
+
+
+def _decode_once(
+    logits: np.ndarray,
+    snapshot: TaskSnapshot,
+    rows: np.ndarray,
+    free: np.ndarray,
+    margin_um: float,
+    order: str,
+    push: np.ndarray | None,
+    push_depth: int,
+) -> np.ndarray:
+    """The chosen action per row of ``logits``: one pass of :func:`safe_decode`."""
     move = _JointMove(snapshot, rows, logits, free, margin_um)
     for k in _decode_order(snapshot, rows, logits, order, push).tolist():
         if move.decided[k]:
@@ -138,8 +172,7 @@ def safe_decode(
             if move.place(k, action, depth):
                 break
         move.decided[k] = True
-    out = {a: int(v) for a, v in zip(agents, move.chosen.tolist(), strict=True)}
-    return _hold_sealing(snapshot, out, free, margin_um)
+    return move.chosen
 
 
 def _check_decode_args(
@@ -255,19 +288,24 @@ class _JointMove:
 
 def _hold_sealing(
     snapshot: TaskSnapshot, actions: dict[AgentID, int], free: np.ndarray, margin_um: float
-) -> dict[AgentID, int]:
-    """``actions`` with the arrivals that seal a goal off held back, where that is safe."""
+) -> tuple[dict[AgentID, int] | None, list[AgentID]]:
+    """``actions`` with the arrivals that seal a goal off held back, and those arrivals.
+
+    ``None`` instead of the actions where holding them back breaks a constraint.
+    """
     from oet_agents.shield import sealing_arrivals, violations
 
     sealing = sealing_arrivals(snapshot, actions, free)
     if not sealing:
-        return actions
+        return actions, []
     held = dict(actions)
-    for a in sealing:
+    arriving = []
+    for a in sorted(sealing):  # the arrivals (the others in the set are the beads cut off)
         i = snapshot.index(a)
         if np.array_equal(snapshot.cells[i] + ACTION_DELTAS[actions[a]], snapshot.goals[i]):
-            held[a] = 0  # an arrival (the others in the set are the beads it cuts off)
-    return held if not violations(snapshot, held, free, margin_um) else actions
+            held[a] = 0
+            arriving.append(a)
+    return (None if violations(snapshot, held, free, margin_um) else held), arriving
 
 
 def detour_scores(
