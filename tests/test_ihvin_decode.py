@@ -408,7 +408,8 @@ def test_an_arrival_that_seals_is_decoded_again_when_holding_it_breaks_r_s():
     agents = [a, b, c]
     free = free_cells(snap)
     rows = np.array([snap.index(x) for x in agents])
-    first = dict(zip(agents, _decode_once(logits, snap, rows, free, 1.0, "confidence", None, 2)))
+    chosen = _decode_once(logits, snap, rows, free, 1.0, "confidence", None, 2).tolist()
+    first = dict(zip(agents, chosen, strict=True))
     assert first == {a: left, b: 0, c: left}
     assert sealing_arrivals(snap, first, free) == {a, b, c}  # b or c: one is cut off
     assert _hold_sealing(snap, first, free, 1.0) == (None, [a])  # holding a breaks r_s

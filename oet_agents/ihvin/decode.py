@@ -420,17 +420,29 @@ def path_prior(
         return out
     order = np.concatenate([np.arange(len(p)) for p in paths])
     flat = np.concatenate([np.asarray(p, dtype=np.int64) for p in paths])
-    path_um = np.stack(np.divmod(flat, w), axis=1).astype(np.float64) * snapshot.cell_um
+    path_rc = np.stack(np.divmod(flat, w), axis=1)
     arrive = np.all(nxt_cells == snapshot.goals[rows][:, None, :], axis=2)  # (n, 9)
     rem, mine = remaining[owner][None, :], remaining[:, None]
     ahead = (rem > mine) | ((rem == mine) & (owner < np.arange(n)[:, None]))  # (n, L)
-    # (n, 9, L): move m of bead k ends within r_s of cell l of the path of bead owner[l]
-    gap = nxt_cells.astype(np.float64)[:, :, None, :] * snapshot.cell_um - path_um[None, None]
-    near = np.hypot(gap[..., 0], gap[..., 1]) < limit[rows[:, None], rows[owner][None, :]][:, None]
-    near &= ahead[:, None, :] & ((order < horizon)[None, None, :] | arrive[:, :, None])
+    # limit², in cells², between bead k and the owner of path cell l: (n, L)
+    reach2 = (limit[rows[:, None], rows[owner][None, :]] / snapshot.cell_um) ** 2
     hits = np.zeros((n, len(ACTION_DELTAS), n), dtype=bool)
+    # Move m of bead k ends within r_s of cell l of the path of bead owner[l]: every move
+    # against the paths' first ``horizon`` cells, the arriving moves against the rest.
+    # Squared distances in whole cells, so the test is exact integer arithmetic.
+    first = np.flatnonzero(order < horizon)
+    gap = nxt_cells[:, :, None, :] - path_rc[first][None, None]  # (n, 9, H, 2)
+    near = (gap**2).sum(axis=3) < reach2[:, first][:, None, :]
+    near &= ahead[:, first][:, None, :]
     bead, move, col = np.nonzero(near)
-    hits[bead, move, owner[col]] = True
+    hits[bead, move, owner[first][col]] = True
+    later = np.flatnonzero(order >= horizon)
+    bead, move = np.nonzero(arrive)
+    if later.size and bead.size:
+        gap = nxt_cells[bead, move][:, None, :] - path_rc[later][None]  # (A, R, 2)
+        near = ((gap**2).sum(axis=2) < reach2[bead][:, later]) & ahead[bead][:, later]
+        pair, col = np.nonzero(near)
+        hits[bead[pair], move[pair], owner[later][col]] = True
     return out - yield_cost * hits.sum(axis=2)
 
 
