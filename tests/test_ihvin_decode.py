@@ -198,6 +198,8 @@ def test_bad_decode_arguments_name_the_problem():
         ({"decode": "argmax", "path_prior": 1.0}, "path_prior"),
         ({"push_depth": -1}, "push_depth"),
         ({"decode": "safe", "stall_yield": True}, "stall_yield"),
+        ({"give_way": -1}, "give_way"),
+        ({"give_way": 2.5}, "give_way"),
     ]:
         with pytest.raises(ValueError, match=name):
             IHVINGATPolicy(model, **kwargs)
@@ -378,7 +380,7 @@ def test_ihvin_gat_safe_by_name():
         make_policy("ihvin-gat-sfe")  # the message lists the known names
 
 
-def test_an_arrival_that_seals_is_decoded_again_when_holding_it_breaks_r_s():
+def test_a_sealing_arrival_is_decoded_again_and_the_beads_after_it_adapt():
     import dataclasses
 
     from oet_agents.ihvin.decode import _decode_once, _hold_sealing
@@ -417,3 +419,76 @@ def test_an_arrival_that_seals_is_decoded_again_when_holding_it_breaks_r_s():
     assert out == {a: 0, b: 0, c: 0}  # decoded again with a's arrival forbidden
     assert sealing_arrivals(snap, out, free) == set()
     assert violations(snap, out, free, margin_um=1.0) == set()
+
+
+def test_one_sealing_arrival_does_not_hold_back_the_other_arrivals():
+    import dataclasses
+
+    from oet_agents.ihvin.decode import _hold_sealing
+    from oet_agents.shield import sealing_arrivals
+
+    # The wall with one gap as above: a's arrival at the gap walls b's goal off; d, a
+    # ps10 far from it, arrives at its own goal at the same step, which seals nothing.
+    snap = _snapshot(
+        bead_counts=(2, 1, 0),
+        obstacle_cells=tuple((r, 6) for r in range(16) if r != 8),
+        starts_um=(_um((8, 7)), _um((13, 13)), _um((3, 12))),
+        goals_um=(_um((8, 6)), _um((14, 14)), _um((8, 2))),
+    )
+    goals = {(8, 7): (8, 6), (13, 13): (14, 14), (3, 12): (8, 2)}
+    cells = [tuple(int(x) for x in c) for c in snap.cells]
+    snap = dataclasses.replace(snap, goals=np.array([goals[c] for c in cells]))
+    a, d, b = (snap.agent_ids[cells.index(c)] for c in ((8, 7), (13, 13), (3, 12)))
+    left, down_right = int(Action.LEFT), int(Action.DOWN_RIGHT)
+    free = free_cells(snap)
+    both = {a: left, b: 0, d: down_right}
+    assert a in sealing_arrivals(snap, both, free)
+    held, sealing = _hold_sealing(snap, both, free, 1.0)
+    assert held == {a: 0, b: 0, d: down_right} and sealing == [a]
+    assert safe_decode(snap, [a, b, d], _logits([left], [], [down_right]), free) == held
+    # with a second choice, a takes it instead of waiting next to the gap
+    right = int(Action.RIGHT)
+    out = safe_decode(snap, [a, b, d], _logits([left, right], [], [down_right]), free)
+    assert out == {a: right, b: 0, d: down_right}
+
+
+def _corridor_swap(give_way):
+    """Two ps10 beads swap ends of a corridor (row 8) with one siding (column 7, up)."""
+    open_cells = {(8, c) for c in range(1, 15)} | {(r, 7) for r in range(4, 8)}
+    cfg = dict(
+        SMALL,
+        bead_counts=(2, 0, 0),
+        obstacle_cells=tuple(
+            (r, c) for r in range(16) for c in range(16) if (r, c) not in open_cells
+        ),
+        starts_um=(_um((8, 2)), _um((8, 13))),
+        goals_um=(_um((8, 13)), _um((8, 2))),
+        goal_assignment="off",  # bead j to goal j: they must pass each other
+        max_steps=60,
+    )
+    policy = IHVINGATPolicy(
+        _Stay(), jit=False, decode="safe", stall_patience=1, stall_noise=0.0,
+        path_prior=2.0, yield_cost=2.0, stall_yield=True, give_way=give_way,
+    )  # fmt: skip
+    return run_episode(oet_gym.parallel_env(**cfg), policy, seed=0)
+
+
+def test_give_way_lets_two_beads_pass_each_other_in_a_corridor():
+    stuck = _corridor_swap(give_way=0)
+    assert not stuck.success and stuck.arrived == 0  # face to face until the step limit
+    passed = _corridor_swap(give_way=10)
+    assert passed.success, passed.summary()
+    assert passed.escapes == passed.collisions == 0
+    # one of them went up the siding and back: longer than the two straight runs
+    assert passed.sum_of_costs > 2 * 11
+
+
+def test_make_policy_rejects_an_option_nothing_would_take():
+    from oet_agents import make_policy
+
+    assert make_policy("ihvin-gat-guided", give_way=7).give_way == 7
+    with pytest.raises(TypeError, match="give_wy"):
+        make_policy("ihvin-gat", give_wy=7)
+    with pytest.raises(TypeError, match="patience"):
+        make_policy("ihvin-gat", patience=3)  # the shield's option, without the shield
+    assert make_policy("ihvin-gat-shielded", patience=3).patience == 3

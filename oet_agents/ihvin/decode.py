@@ -16,10 +16,10 @@ The priority order is the model's confidence (the largest probability first): a 
 whose move the model is sure of goes first, an unsure one adapts to it.
 
 Arrivals that would wall a bead of the same type off from every free goal
-(:func:`oet_agents.shield.sealing_arrivals`) are held back for the step; where holding
-them would break r_s (a bead already chose a move next to the cell one of them would
-stay on), the step is decoded again with those arrivals forbidden (up to
-:data:`SEALING_RETRIES` times).
+(:func:`oet_agents.shield.sealing_arrivals`) are forbidden for the step: it is decoded
+again without them (up to :data:`SEALING_RETRIES` times), so those beads take their next
+best moves and the others adapt; an arrival that still seals after that is held back if
+holding it keeps the constraints. The other arrivals of the step go through.
 
 A decentralised policy can also stall: a bead that walks into a wall of arrived beads
 again and again, or two beads that keep giving way to each other in a corridor.
@@ -131,22 +131,24 @@ def safe_decode(
     rows = np.array([snapshot.index(a) for a in agents], dtype=np.int64)
     args = (snapshot, rows, free, margin_um, order, push, push_depth)
     out = dict(zip(agents, _decode_once(logits, *args).tolist(), strict=True))
+    where = {a: k for k, a in enumerate(agents)}
     for _ in range(SEALING_RETRIES):
-        held, arriving = _hold_sealing(snapshot, out, free, margin_um)
-        if held is not None:
-            return held
-        # Holding the sealing arrivals back breaks r_s (a bead already chose a move
-        # next to the cell one of them would stay on): decode again without them.
+        held, sealing = _hold_sealing(snapshot, out, free, margin_um)
+        if not sealing:
+            return out
+        # Decode again with the sealing arrivals forbidden: those beads take their next
+        # best moves (a bead in another's way steps aside instead of standing next to
+        # its goal), and the beads after them adapt.
         logits = logits.copy()
-        where = {a: k for k, a in enumerate(agents)}
-        for a in arriving:
+        for a in sealing:
             logits[where[a], out[a]] = -np.inf
         out = dict(zip(agents, _decode_once(logits, *args).tolist(), strict=True))
-    return out
+    held, _ = _hold_sealing(snapshot, out, free, margin_um)
+    return out if held is None else held
 
 
 #: How often :func:`safe_decode` decodes a step again without the arrivals that seal a
-#: goal off, when holding them back after the decoding would break a constraint.
+#: goal off (then it holds back any left, where that keeps the constraints).
 SEALING_RETRIES = 3
 
 
@@ -291,21 +293,33 @@ def _hold_sealing(
 ) -> tuple[dict[AgentID, int] | None, list[AgentID]]:
     """``actions`` with the arrivals that seal a goal off held back, and those arrivals.
 
-    ``None`` instead of the actions where holding them back breaks a constraint.
+    When the joint move seals, all its arrivals are held and then let through one by one
+    (in agent order) as long as the move with them does not seal, so one sealing arrival
+    does not hold back the others. ``None`` instead of the actions where holding the
+    sealing ones back breaks a constraint.
     """
     from oet_agents.shield import sealing_arrivals, violations
 
-    sealing = sealing_arrivals(snapshot, actions, free)
-    if not sealing:
+    if not sealing_arrivals(snapshot, actions, free):
         return actions, []
-    held = dict(actions)
-    arriving = []
-    for a in sorted(sealing):  # the arrivals (the others in the set are the beads cut off)
-        i = snapshot.index(a)
-        if np.array_equal(snapshot.cells[i] + ACTION_DELTAS[actions[a]], snapshot.goals[i]):
-            held[a] = 0
-            arriving.append(a)
-    return (None if violations(snapshot, held, free, margin_um) else held), arriving
+    arrivals = sorted(
+        a
+        for a, v in actions.items()
+        if v
+        and np.array_equal(
+            snapshot.cells[snapshot.index(a)] + ACTION_DELTAS[v], snapshot.goals[snapshot.index(a)]
+        )
+    )
+    held = {a: (0 if a in arrivals else v) for a, v in actions.items()}
+    sealing = []
+    for a in arrivals:
+        trial = dict(held)
+        trial[a] = actions[a]
+        if sealing_arrivals(snapshot, trial, free):
+            sealing.append(a)
+        else:
+            held = trial
+    return (None if violations(snapshot, held, free, margin_um) else held), sealing
 
 
 def detour_scores(
@@ -385,16 +399,7 @@ def path_prior(
     goals = snapshot.goals[rows, 0] * w + snapshot.goals[rows, 1]
     per_type = {int(t): _graph(cache, free, int(t)) for t in np.unique(types)}
     for t, (graph, fields) in per_type.items():  # the new fields of a type in one go
-        todo = sorted({int(g) for g in goals[types == t]} - set(fields))
-        if not todo:
-            continue
-        graph.prefetch(todo)
-        dist_all = np.stack([graph.distances_to(g) for g in todo])  # (G, cells)
-        nbr = graph.nbr[:, 1:]
-        step = np.where(nbr >= 0, dist_all[:, np.maximum(nbr, 0)] + graph.move_costs(0)[1:], np.inf)
-        descent_all = nbr[np.arange(graph.n_cells)[None, :], np.argmin(step, axis=2)]
-        for g, d, desc in zip(todo, dist_all, descent_all.tolist(), strict=True):
-            fields[g] = (d, desc)
+        _add_fields(graph, fields, {int(g) for g in goals[types == t]})
     for k in range(n):
         graph, fields = per_type[int(types[k])]
         dist, descent = fields[int(goals[k])]
@@ -444,6 +449,93 @@ def path_prior(
         pair, col = np.nonzero(near)
         hits[bead[pair], move[pair], owner[later][col]] = True
     return out - yield_cost * hits.sum(axis=2)
+
+
+def _add_fields(graph: Any, fields: dict, goals: set[int]) -> None:
+    """Add the distance field and steepest descent of each new goal to ``fields``."""
+    todo = sorted(goals - set(fields))
+    if not todo:
+        return
+    graph.prefetch(todo)
+    dist_all = np.stack([graph.distances_to(g) for g in todo])  # (G, cells)
+    nbr = graph.nbr[:, 1:]
+    step = np.where(nbr >= 0, dist_all[:, np.maximum(nbr, 0)] + graph.move_costs(0)[1:], np.inf)
+    descent_all = nbr[np.arange(graph.n_cells)[None, :], np.argmin(step, axis=2)]
+    for g, d, desc in zip(todo, dist_all, descent_all.tolist(), strict=True):
+        fields[g] = (d, desc)
+
+
+def static_path(
+    snapshot: TaskSnapshot, agent: AgentID, free: np.ndarray, graphs: dict | None = None
+) -> np.ndarray:
+    """``(L, 2)`` cells of ``agent``'s shortest static path, its own cell first.
+
+    Around the static obstacles and the arrived beads (:func:`path_prior`'s fields, other
+    active beads ignored); just its cell when the goal is out of reach.
+    """
+    i = snapshot.index(agent)
+    w = snapshot.grid_shape[1]
+    graph, fields = _graph(graphs if graphs is not None else {}, free, int(snapshot.agent_types[i]))
+    goal = int(snapshot.goals[i, 0]) * w + int(snapshot.goals[i, 1])
+    _add_fields(graph, fields, {goal})
+    dist, descent = fields[goal]
+    u = int(snapshot.cells[i, 0]) * w + int(snapshot.cells[i, 1])
+    path = [u]
+    if np.isfinite(dist[u]):
+        for _ in range(graph.n_cells):
+            if dist[u] <= 0:
+                break
+            u = descent[u]
+            path.append(u)
+    return np.stack(np.divmod(np.asarray(path, dtype=np.int64), w), axis=1)
+
+
+def give_way_scores(
+    snapshot: TaskSnapshot,
+    agent: AgentID,
+    other: AgentID,
+    other_path: np.ndarray,
+    free: np.ndarray,
+    margin_um: float = 1.0,
+    wait_cost: float = 0.5,
+) -> np.ndarray:
+    """``(9,)`` scores that take ``agent`` off ``other``'s way, to the nearest siding.
+
+    A siding is a cell ``agent``'s type may occupy that keeps r_s + ``margin_um`` from
+    every cell of ``other_path`` (``other``'s cell first). Per move: minus the cost of the
+    cheapest path from its end to a siding plus the move's own cost (waiting:
+    ``wait_cost`` at a siding, 2 cells elsewhere, so that the bead keeps going), over the
+    cells that keep that distance from ``other``'s cell (the bead cannot pass through
+    it); ``-inf`` where no siding is in reach.
+    """
+    from scipy.sparse.csgraph import dijkstra
+
+    from oet_agents.mapf.lowlevel import GridGraph
+    from oet_agents.shield import pair_limits
+
+    i, j = snapshot.index(agent), snapshot.index(other)
+    h, w = snapshot.grid_shape
+    reach2 = (pair_limits(snapshot, margin_um)[i, j] / snapshot.cell_um) ** 2
+    rr, cc = np.divmod(np.arange(h * w), w)
+    cells = np.stack([rr, cc], axis=1)
+    gap = cells[:, None, :] - np.asarray(other_path)[None, :, :]
+    clear = ((gap**2).sum(axis=2) >= reach2).all(axis=1)  # off the whole path
+    around = ((cells - snapshot.cells[j]) ** 2).sum(axis=1) >= reach2  # not through other
+    mask = free[int(snapshot.agent_types[i])].reshape(-1) & around
+    here = int(snapshot.cells[i, 0]) * w + int(snapshot.cells[i, 1])
+    mask[here] = True  # where it stands, even if inside other's r_s
+    graph = GridGraph(mask.reshape(h, w), 8, float(np.sqrt(2.0)))
+    sidings = np.flatnonzero(mask & clear)
+    out = np.full(len(ACTION_DELTAS), -np.inf)
+    if not sidings.size:
+        return out
+    dist = dijkstra(graph._reverse, directed=True, indices=sidings, min_only=True)
+    v = graph.nbr[here]
+    ok = (v >= 0) & np.isfinite(dist[np.maximum(v, 0)])
+    out[ok] = -(dist[v[ok]] + graph.move_costs(wait_cost)[ok])
+    if dist[here] > 0:  # away from a siding, waiting costs more than any one move
+        out[0] = -(dist[here] + 2.0)
+    return out
 
 
 def _graph(cache: dict, free: np.ndarray, t: int) -> tuple[Any, dict]:

@@ -12,6 +12,7 @@ STOP.
 
 from __future__ import annotations
 
+import inspect
 import json
 import os
 from collections.abc import Mapping
@@ -95,6 +96,7 @@ class IHVINGATPolicy:
         yield_horizon: int = 6,
         push_depth: int = 0,
         stall_yield: bool = False,
+        give_way: int = 0,
     ) -> None:
         """Wrap ``model`` (put in eval mode; it is not copied).
 
@@ -143,6 +145,12 @@ class IHVINGATPolicy:
                 prior with its yield costs (plus ``stall_noise``) instead of by
                 :func:`~oet_agents.ihvin.decode.detour_scores` (the path alone), so that a
                 stalled bead near its goal still gives way to a bead with further to go.
+            give_way: With a stall rule: for up to ``give_way`` steps, a bead that stands
+                in the way of a stalled bead with further to go (within r_s +
+                ``margin_um`` of that bead's shortest static path) moves to the nearest
+                cell off that path and waits there (:func:`~oet_agents.ihvin.decode.
+                give_way_scores`), until its own next cells are clear of the path or the
+                other bead has arrived. 0: never.
 
         Raises:
             ValueError: for an unknown ``decode`` or ``order``, a negative margin, noise,
@@ -174,6 +182,9 @@ class IHVINGATPolicy:
         if not isinstance(push_depth, int) or push_depth < 0:
             raise ValueError(f"IHVINGATPolicy: push_depth must be an int >= 0, "
                              f"got {push_depth!r}")  # fmt: skip
+        if not isinstance(give_way, int) or give_way < 0:
+            raise ValueError(f"IHVINGATPolicy: give_way must be an int >= 0, "
+                             f"got {give_way!r}")  # fmt: skip
         if stall_yield and not path_prior > 0:
             raise ValueError("IHVINGATPolicy: stall_yield needs path_prior > 0 (it orders "
                              "stalled beads by the path prior)")  # fmt: skip
@@ -192,6 +203,7 @@ class IHVINGATPolicy:
         self.yield_horizon = int(yield_horizon)
         self.push_depth = int(push_depth)
         self.stall_yield = bool(stall_yield)
+        self.give_way = int(give_way)
         self.reset()
 
     @classmethod
@@ -209,6 +221,7 @@ class IHVINGATPolicy:
         self._rng = np.random.default_rng(seed)
         self._graphs: dict = {}  # move graphs and distance fields, per type and free mask
         self._free: dict = {}  # the free cells of the last arrival state (free_cells)
+        self._giving = _GiveWay(self.give_way, self.yield_horizon, self.margin_um)
 
     def _stalled(self, snapshot: Any, agents: list[AgentID]) -> np.ndarray:
         """Per agent: steps without a new best distance to its goal, if stalled, else 0.
@@ -314,6 +327,8 @@ class IHVINGATPolicy:
                     noise=self.stall_noise,
                     graphs=self._graphs,
                 )
+            if self.give_way:
+                self._giving.apply(snapshot, active, stalled, scores, free, self._graphs)
             push = None
             if self.push_depth and stalled.any():
                 # the farthest from its goal first (it has the right of way, as in the
@@ -338,20 +353,129 @@ class IHVINGATPolicy:
         return actions
 
 
+class _GiveWay:
+    """The give-way rule's state (``IHVINGATPolicy(give_way=...)``): who gives way to whom.
+
+    A stalled bead (the *leader*) whose next ``horizon`` cells of its shortest static path
+    pass within r_s + ``margin_um`` of a bead with less far to go makes that bead give way:
+    its moves are scored towards the nearest cell off the leader's whole path
+    (:func:`~oet_agents.ihvin.decode.give_way_scores`), where it waits. If it can reach
+    no such cell but the leader can reach one off its path, the leader gives way instead
+    (two beads in a dead-end corridor). A bead gives way for at most ``steps`` steps,
+    until the leader arrives, or until its own next four path cells are clear of the
+    leader's path.
+    """
+
+    def __init__(self, steps: int, horizon: int, margin_um: float) -> None:
+        self.steps, self.horizon, self.margin_um = steps, horizon, margin_um
+        self.giving: dict[AgentID, tuple[AgentID, int]] = {}  # bead -> (to whom, since)
+        self.step = 0
+
+    def apply(
+        self,
+        snapshot: Any,
+        active: list[AgentID],
+        stalled: np.ndarray,
+        scores: np.ndarray,
+        free: np.ndarray,
+        graphs: dict,
+    ) -> None:
+        """Update who gives way, and put their siding scores into ``scores`` (in place)."""
+        self.step += 1
+        now = _GiveWayStep(snapshot, active, scores, free, graphs, self.margin_um)
+        for j, (i, since) in list(self.giving.items()):
+            if (
+                i not in now.rows
+                or j not in now.rows
+                or self.step - since > self.steps
+                or not now.near(now.path(j)[:4], j, i)  # its next cells are clear of i's way
+            ):
+                del self.giving[j]
+        leaders = sorted(
+            (a for a, s in zip(active, stalled, strict=True) if s and a not in self.giving),
+            key=lambda a: (-now.cost(a), now.rows[a]),
+        )
+        for i in leaders:
+            if i not in self.giving:  # not made to give way by an earlier leader
+                self._form(now, i)
+        for j, (i, _) in self.giving.items():
+            sc = now.siding(j, i)
+            if np.isfinite(sc).any():
+                scores[now.rows[j]] = sc
+
+    def _form(self, now: _GiveWayStep, i: AgentID) -> None:
+        """Make the beads in leader ``i``'s next cells give way (or ``i`` itself)."""
+        rank = (now.cost(i), -now.rows[i])
+        for j in now.rows:
+            if j == i or j in self.giving or (now.cost(j), -now.rows[j]) >= rank:
+                continue
+            if not now.near(now.cells(j), j, i, 1 + self.horizon):
+                continue
+            if np.isfinite(now.siding(j, i)).any() or not np.isfinite(now.siding(i, j)).any():
+                self.giving[j] = (i, self.step)
+            else:  # j can reach no siding, i can: i gives way to j
+                self.giving[i] = (j, self.step)
+                return
+
+
+class _GiveWayStep:
+    """One step's paths, path costs and siding scores, each computed once."""
+
+    def __init__(
+        self,
+        snapshot: Any,
+        active: list[AgentID],
+        scores: np.ndarray,
+        free: np.ndarray,
+        graphs: dict,
+        margin_um: float,
+    ) -> None:
+        from oet_agents.shield import pair_limits
+
+        self.snapshot, self.scores, self.free, self.graphs = snapshot, scores, free, graphs
+        self.margin_um = margin_um
+        self.rows = {a: k for k, a in enumerate(active)}
+        self.limit = pair_limits(snapshot, margin_um)
+        self._paths: dict[AgentID, np.ndarray] = {}
+        self._sidings: dict[tuple[AgentID, AgentID], np.ndarray] = {}
+
+    def cells(self, a: AgentID) -> np.ndarray:
+        return np.asarray(self.snapshot.cells[self.snapshot.index(a)])[None]
+
+    def path(self, a: AgentID) -> np.ndarray:
+        from oet_agents.ihvin.decode import static_path
+
+        if a not in self._paths:
+            self._paths[a] = static_path(self.snapshot, a, self.free, self.graphs)
+        return self._paths[a]
+
+    def cost(self, a: AgentID) -> float:
+        p = self.path(a)
+        return float(np.hypot(*np.diff(p, axis=0).T).sum()) if len(p) > 1 else 0.0
+
+    def near(self, cells: np.ndarray, a: AgentID, b: AgentID, upto: int | None = None) -> bool:
+        """Some of ``cells`` (bead ``a``'s) is within the pair's r_s of ``b``'s path."""
+        snap = self.snapshot
+        reach2 = (self.limit[snap.index(a), snap.index(b)] / snap.cell_um) ** 2
+        gap = cells[:, None, :] - self.path(b)[None, :upto, :]
+        return bool(((gap**2).sum(axis=2) < reach2).any())
+
+    def siding(self, j: AgentID, i: AgentID) -> np.ndarray:
+        """``j``'s scores towards the nearest cell off ``i``'s way, the mask applied."""
+        from oet_agents.ihvin.decode import give_way_scores
+
+        if (j, i) not in self._sidings:
+            sc = give_way_scores(self.snapshot, j, i, self.path(i), self.free, self.margin_um)
+            sc[~np.isfinite(self.scores[self.rows[j]])] = -np.inf
+            self._sidings[j, i] = sc
+        return self._sidings[j, i]
+
+
 def make_ihvin_gat(
     path: str | os.PathLike[str] | None = None,
     shield: bool = False,
     expert: str = "cbs",
-    decode: str = "argmax",
-    order: str = "confidence",
-    stall_patience: int | None = 5,
-    stall_noise: float = 1.0,
-    path_prior: float = 0.0,
-    yield_cost: float = 0.0,
-    yield_horizon: int = 6,
-    push_depth: int = 0,
-    stall_yield: bool = False,
-    **expert_kwargs: Any,
+    **options: Any,
 ) -> Any:
     """``make_policy("ihvin-gat", path=..., shield=...)``: a trained checkpoint's policy.
 
@@ -361,36 +485,28 @@ def make_ihvin_gat(
             trained on the paper's 18-bead data set; its card: :func:`shipped_model_card`).
         shield: Wrap the policy in the Algorithm 1 shield
             (:class:`oet_agents.shield.ShieldedPolicy`) with ``expert`` as the repair.
-        decode: ``"argmax"`` or ``"safe"`` (:class:`IHVINGATPolicy`).
-        order: The safe decoding's priority order (:class:`IHVINGATPolicy`).
-        stall_patience: The safe decoding's stall rule (:class:`IHVINGATPolicy`).
-        stall_noise: The safe decoding's stall noise (:class:`IHVINGATPolicy`).
-        path_prior: The safe decoding's shortest-path prior (:class:`IHVINGATPolicy`).
-        yield_cost: The path prior's yield cost (:class:`IHVINGATPolicy`).
-        yield_horizon: The path prior's yield horizon (:class:`IHVINGATPolicy`).
-        push_depth: How deep a stalled bead may push others (:class:`IHVINGATPolicy`).
-        stall_yield: Stalled beads follow the path prior with yielding (:class:`IHVINGATPolicy`).
         expert: The shield's expert.
-        **expert_kwargs: Passed to the expert.
+        **options: :class:`IHVINGATPolicy`'s keyword arguments (``decode``, ``order``,
+            ``stall_patience``, ``path_prior``, ...; all but ``margin_um``), and with
+            ``shield=True`` the shield's (``patience``, ``margin_um``) and its expert's.
 
     Raises:
         oet_agents.ihvin.model.CheckpointError: for a file that is not a loadable checkpoint
             of this architecture (the message names the mismatch).
+        TypeError: for an option that is neither the policy's nor, with ``shield=True``,
+            the shield's or its expert's (without the shield, nothing would take it).
     """
-    policy = IHVINGATPolicy.load(
-        shipped_checkpoint() if path is None else path,
-        decode=decode,
-        order=order,
-        stall_patience=stall_patience,
-        stall_noise=stall_noise,
-        path_prior=path_prior,
-        yield_cost=yield_cost,
-        yield_horizon=yield_horizon,
-        push_depth=push_depth,
-        stall_yield=stall_yield,
-    )
+    known = set(inspect.signature(IHVINGATPolicy.__init__).parameters) - {"self", "model"}
+    known.discard("margin_um")  # the shield's, as before (the decoding keeps 1 µm)
+    mine = {k: options.pop(k) for k in list(options) if k in known}
+    policy = IHVINGATPolicy.load(shipped_checkpoint() if path is None else path, **mine)
     if not shield:
+        if options:
+            raise TypeError(
+                f"make_policy('ihvin-gat'): unknown option(s) {sorted(options)}; the "
+                f"policy's are {sorted(known)} (the shield's and its expert's need shield=True)"
+            )
         return policy
     from oet_agents.shield import ShieldedPolicy
 
-    return ShieldedPolicy(policy, expert=expert, **expert_kwargs)
+    return ShieldedPolicy(policy, expert=expert, **options)
