@@ -41,13 +41,15 @@ _ACTIVE = 0
 DECODES = ("argmax", "safe")
 #: The safe decoding's options of ``make_policy("ihvin-gat-guided")``: the model's logits
 #: plus twice the static shortest-path scores, a two-cell yield, and stalled beads that
-#: follow the same scores with their yield and half a cell of noise (chosen on validation
+#: follow the same scores with their yield and half a cell of noise, and beads in a
+#: stalled bead's way that give way to a siding for up to 10 steps (chosen on validation
 #: seeds 20000-20119, docs/ihvin_gat.md).
-GUIDED: dict[str, float | bool] = {
+GUIDED: dict[str, float | bool | int] = {
     "path_prior": 2.0,
     "yield_cost": 2.0,
     "stall_yield": True,
     "stall_noise": 0.5,
+    "give_way": 10,
 }
 
 #: File name (in ``oet_agents/checkpoints/``) of the checkpoint that ships with the package.
