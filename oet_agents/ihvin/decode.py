@@ -32,7 +32,8 @@ The guided decoding (``make_policy("ihvin-gat-guided")``) adds :func:`path_prior
 logits of every bead before the safe decoding: the same static path scores, and a cost
 for ending a move in the way of a bead with further to go, so that a bead near its goal
 lets a passing bead through before it arrives; its stalled beads follow those scores,
-yield included, with less noise.
+yield included, with less noise, and a bead in a stalled bead's way moves to the nearest
+cell off that bead's path (:func:`give_way_scores`, the policy's ``give_way``).
 
 :func:`safe_decode` can also let some beads push others out of their way (``push``, as
 PIBT's priority inheritance): the policy offers it to stalled beads (``push_depth``).
@@ -51,7 +52,15 @@ from oet_gym.task.grid import cell_centres
 from oet_gym.task.snapshot import ACTIVE, ARRIVED, TaskSnapshot
 from oet_gym.types import AgentID
 
-__all__ = ["ORDERS", "detour_scores", "free_cells", "path_prior", "safe_decode"]
+__all__ = [
+    "ORDERS",
+    "detour_scores",
+    "free_cells",
+    "give_way_scores",
+    "path_prior",
+    "safe_decode",
+    "static_path",
+]
 
 #: Priority orders :func:`safe_decode` accepts.
 ORDERS = ("confidence", "distance")
