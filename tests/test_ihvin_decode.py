@@ -492,3 +492,37 @@ def test_make_policy_rejects_an_option_nothing_would_take():
     with pytest.raises(TypeError, match="patience"):
         make_policy("ihvin-gat", patience=3)  # the shield's option, without the shield
     assert make_policy("ihvin-gat-shielded", patience=3).patience == 3
+
+
+def test_give_way_scores_lead_to_the_nearest_cell_off_the_other_path():
+    from oet_agents.ihvin.decode import give_way_scores, static_path
+
+    def scene(branch):
+        open_cells = {(8, c) for c in range(1, 15)} | (
+            {(r, 7) for r in range(4, 8)} if branch else set()
+        )
+        return _snapshot(
+            bead_counts=(2, 0, 0),
+            obstacle_cells=tuple(
+                (r, c) for r in range(16) for c in range(16) if (r, c) not in open_cells
+            ),
+            starts_um=(_um((8, 2)), _um((8, 10))),
+            goals_um=(_um((8, 13)), _um((8, 1))),
+            goal_assignment="off",
+        )
+
+    snap = scene(branch=True)
+    a, b = snap.agent_ids
+    free = free_cells(snap)
+    path = static_path(snap, a, free)
+    assert path.tolist() == [[8, c] for c in range(2, 14)]  # along the corridor
+    scores = give_way_scores(snap, b, a, path, free)
+    # the siding is up the branch (row 5 and above: 3 cells off row 8); b heads left to it
+    assert int(np.argmax(scores)) == int(Action.LEFT)
+    assert scores[int(Action.RIGHT)] < scores[int(Action.LEFT)]
+    assert scores[0] < scores[int(Action.LEFT)]  # away from a siding, waiting costs more
+    # no branch: no cell off a's path, so nothing to score
+    snap = scene(branch=False)
+    a, b = snap.agent_ids
+    free = free_cells(snap)
+    assert np.isneginf(give_way_scores(snap, b, a, static_path(snap, a, free), free)).all()
