@@ -200,6 +200,8 @@ def test_bad_decode_arguments_name_the_problem():
         ({"decode": "safe", "stall_yield": True}, "stall_yield"),
         ({"give_way": -1}, "give_way"),
         ({"give_way": 2.5}, "give_way"),
+        ({"give_way": 5}, "give_way needs decode='safe'"),
+        ({"decode": "safe", "stall_patience": None, "give_way": 5}, "stall_patience"),
     ]:
         with pytest.raises(ValueError, match=name):
             IHVINGATPolicy(model, **kwargs)

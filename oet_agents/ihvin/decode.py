@@ -311,14 +311,7 @@ def _hold_sealing(
 
     if not sealing_arrivals(snapshot, actions, free):
         return actions, []
-    arrivals = sorted(
-        a
-        for a, v in actions.items()
-        if v
-        and np.array_equal(
-            snapshot.cells[snapshot.index(a)] + ACTION_DELTAS[v], snapshot.goals[snapshot.index(a)]
-        )
-    )
+    arrivals = sorted(a for a, v in actions.items() if _arrives(snapshot, a, v))
     held = {a: (0 if a in arrivals else v) for a, v in actions.items()}
     sealing = []
     for a in arrivals:
@@ -329,6 +322,14 @@ def _hold_sealing(
         else:
             held = trial
     return (None if violations(snapshot, held, free, margin_um) else held), sealing
+
+
+def _arrives(snapshot: TaskSnapshot, agent: AgentID, action: int) -> bool:
+    """Whether ``action`` ends ``agent``'s move on its goal."""
+    i = snapshot.index(agent)
+    return bool(action) and bool(
+        np.array_equal(snapshot.cells[i] + ACTION_DELTAS[action], snapshot.goals[i])
+    )
 
 
 def detour_scores(

@@ -147,10 +147,11 @@ class IHVINGATPolicy:
                 prior with its yield costs (plus ``stall_noise``) instead of by
                 :func:`~oet_agents.ihvin.decode.detour_scores` (the path alone), so that a
                 stalled bead near its goal still gives way to a bead with further to go.
-            give_way: With a stall rule: for up to ``give_way`` steps, a bead that stands
-                in the way of a stalled bead with further to go (within r_s +
-                ``margin_um`` of that bead's shortest static path) moves to the nearest
-                cell off that path and waits there (:func:`~oet_agents.ihvin.decode.
+            give_way: With ``decode="safe"`` and a stall rule: for up to ``give_way``
+                steps, a bead that stands in the way of a stalled bead with further to go
+                (within r_s + ``margin_um`` of the next ``yield_horizon`` + 1 cells of that
+                bead's shortest static path) moves to the nearest cell off that whole
+                path and waits there (:func:`~oet_agents.ihvin.decode.
                 give_way_scores`), until its own next cells are clear of the path or the
                 other bead has arrived. 0: never.
 
@@ -187,6 +188,10 @@ class IHVINGATPolicy:
         if not isinstance(give_way, int) or give_way < 0:
             raise ValueError(f"IHVINGATPolicy: give_way must be an int >= 0, "
                              f"got {give_way!r}")  # fmt: skip
+        if give_way and (decode != "safe" or stall_patience is None):
+            raise ValueError("IHVINGATPolicy: give_way needs decode='safe' and a stall rule "
+                             f"(stall_patience), got decode={decode!r}, "
+                             f"stall_patience={stall_patience!r}")  # fmt: skip
         if stall_yield and not path_prior > 0:
             raise ValueError("IHVINGATPolicy: stall_yield needs path_prior > 0 (it orders "
                              "stalled beads by the path prior)")  # fmt: skip
