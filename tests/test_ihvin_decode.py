@@ -382,29 +382,38 @@ def test_ihvin_gat_safe_by_name():
         make_policy("ihvin-gat-sfe")  # the message lists the known names
 
 
-def test_a_sealing_arrival_is_decoded_again_and_the_beads_after_it_adapt():
+def _wall_with_a_gap(bead_counts, starts_goals):
+    """A wall in column 6 with one gap at row 8; bead k starts and ends as given, in order.
+
+    Returns the snapshot (goals fixed to the given ones, not the env's assignment) and the
+    agent ids in the order of ``starts_goals``.
+    """
     import dataclasses
 
+    snap = _snapshot(
+        bead_counts=bead_counts,
+        obstacle_cells=tuple((r, 6) for r in range(16) if r != 8),
+        starts_um=tuple(_um(s) for s, _ in starts_goals),
+        goals_um=tuple(_um(g) for _, g in starts_goals),
+    )
+    goal_of = dict(starts_goals)
+    cells = [tuple(int(x) for x in c) for c in snap.cells]
+    snap = dataclasses.replace(snap, goals=np.array([goal_of[c] for c in cells]))
+    return snap, [snap.agent_ids[cells.index(s)] for s, _ in starts_goals]
+
+
+def test_a_sealing_arrival_is_decoded_again_and_the_beads_after_it_adapt():
     from oet_agents.ihvin.decode import _decode_once, _hold_sealing
     from oet_agents.shield import sealing_arrivals
 
-    # A wall in column 6 with one gap at row 8. Bead a (ps10) stands at the gap's mouth,
-    # the gap is its goal; bead b (ps15) must get through the gap to its goal behind the
-    # wall, so a must not arrive first. Bead c (ps15) decides after a and steps left to
-    # 30 µm from the gap, which is safe from a arriving but 20 µm < 24.3 µm from a held
-    # back at (8, 7): holding a after the decoding would break r_s.
-    snap = _snapshot(
-        bead_counts=(1, 2, 0),
-        obstacle_cells=tuple((r, 6) for r in range(16) if r != 8),
-        starts_um=(_um((8, 7)), _um((3, 12)), _um((8, 10))),
-        goals_um=(_um((8, 6)), _um((8, 2)), _um((14, 14))),
+    # Bead a (ps10) stands at the gap's mouth, the gap is its goal; bead b (ps15) must get
+    # through the gap to its goal behind the wall, so a must not arrive first. Bead c
+    # (ps15) decides after a and steps left to 30 µm from the gap, which is safe from a
+    # arriving but 20 µm < 24.3 µm from a held back at (8, 7): holding a after the
+    # decoding would break r_s.
+    snap, (a, b, c) = _wall_with_a_gap(
+        (1, 2, 0), [((8, 7), (8, 6)), ((3, 12), (8, 2)), ((8, 10), (14, 14))]
     )
-    at = {tuple(int(x) for x in snap.cells[i]): i for i in range(snap.n_agents)}
-    goals = {(8, 7): (8, 6), (3, 12): (8, 2), (8, 10): (14, 14)}  # fix the assignment
-    snap = dataclasses.replace(
-        snap, goals=np.array([goals[tuple(int(x) for x in c)] for c in snap.cells])
-    )
-    a, b, c = (snap.agent_ids[at[cell]] for cell in ((8, 7), (3, 12), (8, 10)))
     left = int(Action.LEFT)
     logits = _logits([left], [], [left])
     logits[0, left] = 5.0  # a decides first, c second
@@ -424,23 +433,14 @@ def test_a_sealing_arrival_is_decoded_again_and_the_beads_after_it_adapt():
 
 
 def test_one_sealing_arrival_does_not_hold_back_the_other_arrivals():
-    import dataclasses
-
     from oet_agents.ihvin.decode import _hold_sealing
     from oet_agents.shield import sealing_arrivals
 
-    # The wall with one gap as above: a's arrival at the gap walls b's goal off; d, a
-    # ps10 far from it, arrives at its own goal at the same step, which seals nothing.
-    snap = _snapshot(
-        bead_counts=(2, 1, 0),
-        obstacle_cells=tuple((r, 6) for r in range(16) if r != 8),
-        starts_um=(_um((8, 7)), _um((13, 13)), _um((3, 12))),
-        goals_um=(_um((8, 6)), _um((14, 14)), _um((8, 2))),
+    # As above, a's arrival at the gap walls b's goal off; d, a ps10 far from it, arrives
+    # at its own goal at the same step, which seals nothing.
+    snap, (a, d, b) = _wall_with_a_gap(
+        (2, 1, 0), [((8, 7), (8, 6)), ((13, 13), (14, 14)), ((3, 12), (8, 2))]
     )
-    goals = {(8, 7): (8, 6), (13, 13): (14, 14), (3, 12): (8, 2)}
-    cells = [tuple(int(x) for x in c) for c in snap.cells]
-    snap = dataclasses.replace(snap, goals=np.array([goals[c] for c in cells]))
-    a, d, b = (snap.agent_ids[cells.index(c)] for c in ((8, 7), (13, 13), (3, 12)))
     left, down_right = int(Action.LEFT), int(Action.DOWN_RIGHT)
     free = free_cells(snap)
     both = {a: left, b: 0, d: down_right}
