@@ -142,7 +142,7 @@ def safe_decode(
     out = dict(zip(agents, _decode_once(logits, *args).tolist(), strict=True))
     where = {a: k for k, a in enumerate(agents)}
     for _ in range(SEALING_RETRIES):
-        held, sealing = _hold_sealing(snapshot, out, free, margin_um)
+        sealing = _sealing_arrivals(snapshot, out, free)
         if not sealing:
             return out
         # Decode again with the sealing arrivals forbidden: those beads take their next
@@ -302,15 +302,30 @@ def _hold_sealing(
 ) -> tuple[dict[AgentID, int] | None, list[AgentID]]:
     """``actions`` with the arrivals that seal a goal off held back, and those arrivals.
 
+    ``None`` instead of the actions where holding them back breaks a constraint.
+    """
+    from oet_agents.shield import violations
+
+    sealing = _sealing_arrivals(snapshot, actions, free)
+    if not sealing:
+        return actions, []
+    held = {a: (0 if a in sealing else v) for a, v in actions.items()}
+    return (None if violations(snapshot, held, free, margin_um) else held), sealing
+
+
+def _sealing_arrivals(
+    snapshot: TaskSnapshot, actions: dict[AgentID, int], free: np.ndarray
+) -> list[AgentID]:
+    """The arrivals of ``actions`` that seal a goal off (empty if the move does not seal).
+
     When the joint move seals, all its arrivals are held and then let through one by one
     (in agent order) as long as the move with them does not seal, so one sealing arrival
-    does not hold back the others. ``None`` instead of the actions where holding the
-    sealing ones back breaks a constraint.
+    does not take the others with it.
     """
-    from oet_agents.shield import sealing_arrivals, violations
+    from oet_agents.shield import sealing_arrivals
 
     if not sealing_arrivals(snapshot, actions, free):
-        return actions, []
+        return []
     arrivals = sorted(a for a, v in actions.items() if _arrives(snapshot, a, v))
     held = {a: (0 if a in arrivals else v) for a, v in actions.items()}
     sealing = []
@@ -321,7 +336,7 @@ def _hold_sealing(
             sealing.append(a)
         else:
             held = trial
-    return (None if violations(snapshot, held, free, margin_um) else held), sealing
+    return sealing
 
 
 def _arrives(snapshot: TaskSnapshot, agent: AgentID, action: int) -> bool:
@@ -419,14 +434,7 @@ def path_prior(
         nxt_cells[k, ok] = np.stack(np.divmod(v[ok], w), axis=1)
         u = int(cells[k])
         remaining[k] = dist[u]
-        path: list[int] = []
-        if yield_cost > 0 and np.isfinite(dist[u]):
-            for _ in range(graph.n_cells):  # steepest descent along the distance field
-                if dist[u] <= 0:
-                    break
-                u = descent[u]
-                path.append(u)
-        paths.append(path)
+        paths.append(_descend(dist, descent, u) if yield_cost > 0 else [])
     if yield_cost <= 0 or n < 2:
         return out
     limit = pair_limits(snapshot, margin_um)
@@ -490,14 +498,23 @@ def static_path(
     _add_fields(graph, fields, {goal})
     dist, descent = fields[goal]
     u = int(snapshot.cells[i, 0]) * w + int(snapshot.cells[i, 1])
-    path = [u]
+    path = [u, *_descend(dist, descent, u)]
+    return np.stack(np.divmod(np.asarray(path, dtype=np.int64), w), axis=1)
+
+
+def _descend(dist: np.ndarray, descent: list[int], u: int) -> list[int]:
+    """The cells after ``u`` along the steepest descent of ``dist`` to the goal.
+
+    Empty when the goal is out of reach from ``u`` or ``u`` is the goal.
+    """
+    path: list[int] = []
     if np.isfinite(dist[u]):
-        for _ in range(graph.n_cells):
+        for _ in range(len(descent)):
             if dist[u] <= 0:
                 break
             u = descent[u]
             path.append(u)
-    return np.stack(np.divmod(np.asarray(path, dtype=np.int64), w), axis=1)
+    return path
 
 
 def give_way_scores(
