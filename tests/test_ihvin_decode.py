@@ -202,6 +202,8 @@ def test_bad_decode_arguments_name_the_problem():
         ({"give_way": 2.5}, "give_way"),
         ({"give_way": 5}, "give_way needs decode='safe'"),
         ({"decode": "safe", "stall_patience": None, "give_way": 5}, "stall_patience"),
+        ({"arrival_cost": -1.0}, "arrival_cost"),
+        ({"decode": "safe", "arrival_cost": 1.0}, "arrival_cost needs path_prior"),
     ]:
         with pytest.raises(ValueError, match=name):
             IHVINGATPolicy(model, **kwargs)
@@ -291,6 +293,70 @@ class _Straight:
             step = np.sign(self.goal - np.round(p)).astype(int)
             out[0, k, int(np.flatnonzero((ACTION_DELTAS == step).all(1))[0])] = 5.0
         return out  # (batch 1, beads, 9), as the model
+
+
+def _arrived(snap, agent):
+    """``snap`` with ``agent`` arrived at its goal (a static obstacle from then on)."""
+    import dataclasses
+
+    i = snap.index(agent)
+    status, cells = snap.status.copy(), snap.cells.copy()
+    status[i], cells[i] = 1, snap.goals[i]
+    return dataclasses.replace(snap, status=status, cells=cells)
+
+
+def _path_cost(snap, agent):
+    from oet_agents.ihvin.decode import static_path
+
+    p = static_path(snap, agent, free_cells(snap))
+    return float(np.hypot(*np.diff(p, axis=0).T).sum())
+
+
+def test_an_arrival_costs_what_it_adds_to_the_others_paths():
+    from oet_agents.ihvin.decode import CUT_OFF_CELLS
+
+    # b stands next to its goal (7, 8), which lies on a's shortest path along row 8
+    snap = _snapshot(
+        bead_counts=(2, 0, 0),
+        starts_um=(_um((8, 1)), _um((6, 8))),
+        goals_um=(_um((8, 14)), _um((7, 8))),
+    )
+    a, b = snap.agent_ids
+    logits = np.zeros((2, 9))
+    base = path_prior(snap, [a, b], logits)
+    cache: dict = {}
+    out = path_prior(snap, [a, b], logits, arrival_cost=2.0, graphs=cache)
+    longer = _path_cost(_arrived(snap, b), a) - _path_cost(snap, a)
+    assert longer > 1.0  # a must go round b's goal
+    down = int(Action.DOWN)
+    assert out[1, down] == pytest.approx(base[1, down] - 2.0 * longer)
+    others = np.arange(9) != down
+    assert np.array_equal(out[1, others], base[1, others])  # only the arrival costs
+    assert np.array_equal(out[0], base[0])  # a arrives nowhere
+    assert int(np.argmax(out[1])) != down  # b lets a pass first
+    free_after = free_cells(_arrived(snap, b))
+    assert any(k[1] == free_after[0].tobytes() for k in cache)  # reused once b arrives
+
+    # a goal in the only gap of a wall cuts the bead behind it off
+    snap, (c, d) = _wall_with_a_gap((1, 1, 0), [((8, 7), (8, 6)), ((3, 12), (8, 2))])
+    base = path_prior(snap, [c, d], np.zeros((2, 9)))
+    out = path_prior(snap, [c, d], np.zeros((2, 9)), arrival_cost=0.5)
+    left = int(Action.LEFT)
+    assert out[0, left] == base[0, left] - 0.5 * CUT_OFF_CELLS
+
+
+def test_the_policy_holds_an_arrival_on_another_beads_way():
+    cfg = dict(SMALL, bead_counts=(2, 0, 0), starts_um=(_um((8, 1)), _um((6, 8))),
+               goals_um=(_um((8, 14)), _um((7, 8))))  # fmt: skip
+    observations, infos = oet_gym.parallel_env(**cfg).reset(seed=0)
+    b = next(iter(infos.values()))["snapshot"].agent_ids[1]
+    model = IHVINGAT(IHVINGATConfig(grid_shape=(16, 16)))
+    moves = {}
+    for cost in (0.0, 1.0):  # the prior outweighs the untrained model's logits
+        policy = IHVINGATPolicy(model, decode="safe", path_prior=100.0, arrival_cost=cost)
+        moves[cost] = policy.act(observations, infos)[b]
+    assert moves[0.0] == int(Action.DOWN)  # b arrives at once, on a's way
+    assert moves[1.0] != int(Action.DOWN)  # b lets a pass first
 
 
 def test_the_stall_rule_gets_a_bead_round_a_wall_the_model_walks_into():

@@ -388,6 +388,7 @@ def path_prior(
     margin_um: float = 1.0,
     wait_cost: float = 0.5,
     graphs: dict | None = None,
+    arrival_cost: float = 0.0,
 ) -> np.ndarray:
     """Every move's static shortest-path score, with a cost for standing in the way.
 
@@ -399,7 +400,11 @@ def path_prior(
     earlier row) whose shortest path it ends within that pair's r_s + ``margin_um`` of:
     within the path's first ``horizon`` cells, or anywhere along it for a move that
     arrives (an arrived bead stays for good, so a goal on another bead's way is better
-    reached after that bead has passed).
+    reached after that bead has passed). With ``arrival_cost`` > 0 a move that arrives
+    also costs ``arrival_cost`` times the lengthening of the other active beads' shortest
+    paths that the arrived bead, a static obstacle from then on, would cause (a bead
+    whose goal lies on others' way then arrives after them; a bead cut off counts
+    :data:`CUT_OFF_CELLS`).
 
     ``graphs`` is an optional cache (a dict the caller keeps between steps) of the move
     graphs and their distance fields per bead type and free mask; the free masks change
@@ -434,7 +439,11 @@ def path_prior(
         nxt_cells[k, ok] = np.stack(np.divmod(v[ok], w), axis=1)
         u = int(cells[k])
         remaining[k] = dist[u]
-        paths.append(_descend(dist, descent, u) if yield_cost > 0 else [])
+        paths.append(_descend(dist, descent, u) if yield_cost > 0 or arrival_cost > 0 else [])
+    if arrival_cost > 0 and n > 1:
+        out -= arrival_cost * _arrival_costs(
+            snapshot, rows, cells, goals, types, nxt_cells, free, cache, paths, remaining
+        )
     if yield_cost <= 0 or n < 2:
         return out
     limit = pair_limits(snapshot, margin_um)
@@ -467,6 +476,56 @@ def path_prior(
         pair, col = np.nonzero(near)
         hits[bead[pair], move[pair], owner[later][col]] = True
     return out - yield_cost * hits.sum(axis=2)
+
+
+#: What :func:`path_prior`'s ``arrival_cost`` counts for a bead the arrival cuts off.
+CUT_OFF_CELLS = 100.0
+
+
+def _arrival_costs(
+    snapshot: TaskSnapshot,
+    rows: np.ndarray,
+    cells: np.ndarray,
+    goals: np.ndarray,
+    types: np.ndarray,
+    nxt_cells: np.ndarray,
+    free: np.ndarray,
+    cache: dict,
+    paths: list[list[int]],
+    remaining: np.ndarray,
+) -> np.ndarray:
+    """``(n, 9)``: per arriving move, how much longer the others' static paths become.
+
+    Only beads whose path (their cell included) passes where the arrived bead would
+    block them can get longer; their distances are recomputed on the free mask with the
+    arrival added (its graphs go into ``cache``: when the bead does arrive they are
+    reused).
+    """
+    n, (h, w) = len(rows), snapshot.grid_shape
+    out = np.zeros((n, len(ACTION_DELTAS)))
+    arrive = np.all(nxt_cells == snapshot.goals[rows][:, None, :], axis=2)
+    rr, cc = np.divmod(np.arange(h * w), w)
+    for k in np.flatnonzero(arrive.any(axis=1)):
+        gr, gc = divmod(int(goals[k]), w)
+        d2 = (rr - gr) ** 2 + (cc - gc) ** 2
+        lim2 = (snapshot.safe_distances[:, int(types[k])] / snapshot.cell_um) ** 2  # per type
+        blocked = d2[None, :] < lim2[:, None]  # (T, cells)
+        longer = 0.0
+        after = None
+        for j in range(n):
+            if j == k or not np.isfinite(remaining[j]):
+                continue
+            way = np.asarray([int(cells[j]), *paths[j]], dtype=np.int64)
+            if not blocked[int(types[j]), way].any():
+                continue  # its shortest path stays as it is
+            if after is None:
+                after = free & ~blocked.reshape(free.shape)
+            graph, fields = _graph(cache, after, int(types[j]))
+            _add_fields(graph, fields, {int(goals[j])})
+            d = fields[int(goals[j])][0][int(cells[j])]
+            longer += CUT_OFF_CELLS if not np.isfinite(d) else max(float(d - remaining[j]), 0.0)
+        out[k, arrive[k]] = longer
+    return out
 
 
 def _add_fields(graph: Any, fields: dict, goals: set[int]) -> None:
@@ -570,9 +629,14 @@ def _graph(cache: dict, free: np.ndarray, t: int) -> tuple[Any, dict]:
     from oet_agents.mapf.lowlevel import GridGraph
 
     key = (t, free[t].tobytes())
-    hit = cache.get(key)
+    hit = cache.pop(key, None)  # re-inserted last: the dict is kept in order of use
     if hit is None:
-        if len(cache) > 64:  # masks of past arrivals: drop them
-            cache.clear()
-        hit = cache[key] = (GridGraph(free[t], 8, float(np.sqrt(2.0))), {})
+        hit = (GridGraph(free[t], 8, float(np.sqrt(2.0))), {})
+        while len(cache) >= GRAPH_CACHE_SIZE:  # masks of past and tried arrivals
+            cache.pop(next(iter(cache)))  # the least recently used
+    cache[key] = hit
     return hit
+
+
+#: How many move graphs (per type and free mask) :func:`path_prior`'s cache keeps.
+GRAPH_CACHE_SIZE = 64

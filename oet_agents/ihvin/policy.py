@@ -40,13 +40,16 @@ _ACTIVE = 0
 #: The decodings :class:`IHVINGATPolicy` offers.
 DECODES = ("argmax", "safe")
 #: The safe decoding's options of ``make_policy("ihvin-gat-guided")``: the model's logits
-#: plus twice the static shortest-path scores, a two-cell yield, and stalled beads that
-#: follow the same scores with their yield and half a cell of noise, and beads in a
-#: stalled bead's way that give way to a siding for up to 10 steps (chosen on validation
-#: seeds 20000-20119, docs/ihvin_gat.md).
+#: plus twice the static shortest-path scores, a two-cell yield, arrivals that cost half
+#: the path they add to the other beads, beads stalled for 12 steps that follow the same
+#: scores with their yield and half a cell of noise, and beads in a stalled bead's way
+#: that give way to a siding for up to 10 steps (chosen on validation seeds
+#: 20000-20119, docs/ihvin_gat.md).
 GUIDED: dict[str, float | bool | int] = {
     "path_prior": 2.0,
     "yield_cost": 2.0,
+    "arrival_cost": 0.5,
+    "stall_patience": 12,
     "stall_yield": True,
     "stall_noise": 0.5,
     "give_way": 10,
@@ -99,6 +102,7 @@ class IHVINGATPolicy:
         push_depth: int = 0,
         stall_yield: bool = False,
         give_way: int = 0,
+        arrival_cost: float = 0.0,
     ) -> None:
         """Wrap ``model`` (put in eval mode; it is not copied).
 
@@ -154,10 +158,14 @@ class IHVINGATPolicy:
                 path and waits there (:func:`~oet_agents.ihvin.decode.
                 give_way_scores`), until its own next cells are clear of the path or the
                 other bead has arrived. 0: never.
+            arrival_cost: With ``path_prior``: a move that arrives costs this many times
+                the lengthening of the other beads' shortest static paths that the
+                arrived bead would cause (``path_prior``'s ``arrival_cost``), so that a
+                bead whose goal lies on others' way arrives after them; 0: not counted.
 
         Raises:
             ValueError: for an unknown ``decode`` or ``order``, a negative margin, noise,
-                prior or yield cost, a ``path_prior`` without ``decode="safe"``, or a
+                prior, yield or arrival cost, a ``path_prior`` without ``decode="safe"``, or a
                 ``stall_patience`` that is not a positive int or None.
         """
         from oet_agents.ihvin.decode import ORDERS
@@ -166,19 +174,16 @@ class IHVINGATPolicy:
             raise ValueError(f"IHVINGATPolicy: decode must be one of {DECODES}, got {decode!r}")
         if order not in ORDERS:
             raise ValueError(f"IHVINGATPolicy: order must be one of {ORDERS}, got {order!r}")
-        if not margin_um >= 0:
-            raise ValueError(f"IHVINGATPolicy: margin_um must be >= 0, got {margin_um!r}")
+        numbers = {"margin_um": margin_um, "stall_noise": stall_noise, "path_prior": path_prior,
+                   "yield_cost": yield_cost, "arrival_cost": arrival_cost}  # fmt: skip
+        for name, value in numbers.items():
+            if not value >= 0:
+                raise ValueError(f"IHVINGATPolicy: {name} must be >= 0, got {value!r}")
         if stall_patience is not None and (
             not isinstance(stall_patience, int) or stall_patience < 1
         ):
             raise ValueError(f"IHVINGATPolicy: stall_patience must be a positive int or "
                              f"None, got {stall_patience!r}")  # fmt: skip
-        if not stall_noise >= 0:
-            raise ValueError(f"IHVINGATPolicy: stall_noise must be >= 0, got {stall_noise!r}")
-        if not path_prior >= 0:
-            raise ValueError(f"IHVINGATPolicy: path_prior must be >= 0, got {path_prior!r}")
-        if not yield_cost >= 0:
-            raise ValueError(f"IHVINGATPolicy: yield_cost must be >= 0, got {yield_cost!r}")
         if not isinstance(yield_horizon, int) or yield_horizon < 0:
             raise ValueError(f"IHVINGATPolicy: yield_horizon must be an int >= 0, "
                              f"got {yield_horizon!r}")  # fmt: skip
@@ -192,6 +197,9 @@ class IHVINGATPolicy:
             raise ValueError("IHVINGATPolicy: give_way needs decode='safe' and a stall rule "
                              f"(stall_patience), got decode={decode!r}, "
                              f"stall_patience={stall_patience!r}")  # fmt: skip
+        if arrival_cost > 0 and not path_prior > 0:
+            raise ValueError("IHVINGATPolicy: arrival_cost needs path_prior > 0 (it is a "
+                             "cost in the path prior)")  # fmt: skip
         if stall_yield and not path_prior > 0:
             raise ValueError("IHVINGATPolicy: stall_yield needs path_prior > 0 (it orders "
                              "stalled beads by the path prior)")  # fmt: skip
@@ -211,6 +219,7 @@ class IHVINGATPolicy:
         self.push_depth = int(push_depth)
         self.stall_yield = bool(stall_yield)
         self.give_way = int(give_way)
+        self.arrival_cost = float(arrival_cost)
         self.reset()
 
     @classmethod
@@ -307,6 +316,7 @@ class IHVINGATPolicy:
                     horizon=self.yield_horizon,
                     margin_um=self.margin_um,
                     graphs=self._graphs,
+                    arrival_cost=self.arrival_cost,
                 )
                 masked = np.where(np.isfinite(scores), prior, -np.inf)
                 top = masked.max(axis=1, keepdims=True)
