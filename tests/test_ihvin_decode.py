@@ -334,6 +334,10 @@ def test_an_arrival_costs_what_it_adds_to_the_others_paths():
     assert np.array_equal(out[1, others], base[1, others])  # only the arrival costs
     assert np.array_equal(out[0], base[0])  # a arrives nowhere
     assert int(np.argmax(out[1])) != down  # b lets a pass first
+    weighed = path_prior(snap, [a, b], logits, arrival_cost=np.array([2.0, 0.0]))
+    assert np.array_equal(weighed, base)  # b's own weight is 0
+    with pytest.raises(ValueError, match="arrival_cost"):
+        path_prior(snap, [a, b], logits, arrival_cost=np.array([1.0, -1.0]))
     free_after = free_cells(_arrived(snap, b))
     assert any(k[1] == free_after[0].tobytes() for k in cache)  # reused once b arrives
 
@@ -349,7 +353,7 @@ def test_the_policy_holds_an_arrival_on_another_beads_way():
     cfg = dict(SMALL, bead_counts=(2, 0, 0), starts_um=(_um((8, 1)), _um((6, 8))),
                goals_um=(_um((8, 14)), _um((7, 8))))  # fmt: skip
     observations, infos = oet_gym.parallel_env(**cfg).reset(seed=0)
-    b = next(iter(infos.values()))["snapshot"].agent_ids[1]
+    a, b = next(iter(infos.values()))["snapshot"].agent_ids
     model = IHVINGAT(IHVINGATConfig(grid_shape=(16, 16)))
     moves = {}
     for cost in (0.0, 1.0):  # the prior outweighs the untrained model's logits
@@ -357,6 +361,29 @@ def test_the_policy_holds_an_arrival_on_another_beads_way():
         moves[cost] = policy.act(observations, infos)[b]
     assert moves[0.0] == int(Action.DOWN)  # b arrives at once, on a's way
     assert moves[1.0] != int(Action.DOWN)  # b lets a pass first
+
+    def arrivals(patience):
+        """The steps at which a and b arrive (None: not in 30 steps)."""
+        env = oet_gym.parallel_env(**cfg)
+        observations, infos = env.reset(seed=0)
+        policy = IHVINGATPolicy(model, decode="safe", path_prior=100.0, arrival_cost=1.0,
+                                stall_patience=patience, stall_noise=0.0)  # fmt: skip
+        steps: dict = {}
+        for step in range(1, 31):
+            observations, _, _, _, infos = env.step(policy.act(observations, infos))
+            snap = next(iter(infos.values()))["snapshot"]
+            for x in (a, b):
+                if snap.status[snap.index(x)] == 1:
+                    steps.setdefault(x, step)
+            if not env.agents:
+                break
+        return steps.get(a), steps.get(b)
+
+    # b waits for a, but a cannot pass within r_s of b: without a stall rule both wait
+    assert arrivals(None) == (None, None)
+    # stalled after 2 steps, b no longer waits: it arrives and a goes round its goal
+    at_a, at_b = arrivals(2)
+    assert at_b is not None and at_b <= 4 and at_a is not None
 
 
 def test_the_stall_rule_gets_a_bead_round_a_wall_the_model_walks_into():

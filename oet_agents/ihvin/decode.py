@@ -388,7 +388,7 @@ def path_prior(
     margin_um: float = 1.0,
     wait_cost: float = 0.5,
     graphs: dict | None = None,
-    arrival_cost: float = 0.0,
+    arrival_cost: float | np.ndarray = 0.0,
 ) -> np.ndarray:
     """Every move's static shortest-path score, with a cost for standing in the way.
 
@@ -404,7 +404,8 @@ def path_prior(
     also costs ``arrival_cost`` times the lengthening of the other active beads' shortest
     paths that the arrived bead, a static obstacle from then on, would cause (a bead
     whose goal lies on others' way then arrives after them; a bead cut off counts
-    :data:`CUT_OFF_CELLS`).
+    :data:`CUT_OFF_CELLS`); one weight per bead (an array) weighs each bead's own
+    arrivals.
 
     ``graphs`` is an optional cache (a dict the caller keeps between steps) of the move
     graphs and their distance fields per bead type and free mask; the free masks change
@@ -430,6 +431,10 @@ def path_prior(
     per_type = {int(t): _graph(cache, free, int(t)) for t in np.unique(types)}
     for t, (graph, fields) in per_type.items():  # the new fields of a type in one go
         _add_fields(graph, fields, {int(g) for g in goals[types == t]})
+    weights = np.broadcast_to(np.asarray(arrival_cost, dtype=np.float64), (n,))
+    if not np.all(weights >= 0):
+        raise ValueError(f"path_prior: arrival_cost must be >= 0, got {arrival_cost!r}")
+    arrivals = weights > 0
     for k in range(n):
         graph, fields = per_type[int(types[k])]
         dist, descent = fields[int(goals[k])]
@@ -439,11 +444,12 @@ def path_prior(
         nxt_cells[k, ok] = np.stack(np.divmod(v[ok], w), axis=1)
         u = int(cells[k])
         remaining[k] = dist[u]
-        paths.append(_descend(dist, descent, u) if yield_cost > 0 or arrival_cost > 0 else [])
-    if arrival_cost > 0 and n > 1:
-        out -= arrival_cost * _arrival_costs(
-            snapshot, rows, cells, goals, types, nxt_cells, free, cache, paths, remaining
-        )
+        paths.append(_descend(dist, descent, u) if yield_cost > 0 or arrivals.any() else [])
+    if arrivals.any() and n > 1:
+        out -= weights[:, None] * _arrival_costs(
+            snapshot, rows, cells, goals, types, nxt_cells, free, cache, paths, remaining,
+            arrivals,
+        )  # fmt: skip
     if yield_cost <= 0 or n < 2:
         return out
     limit = pair_limits(snapshot, margin_um)
@@ -493,6 +499,7 @@ def _arrival_costs(
     cache: dict,
     paths: list[list[int]],
     remaining: np.ndarray,
+    which: np.ndarray,
 ) -> np.ndarray:
     """``(n, 9)``: per arriving move, how much longer the others' static paths become.
 
@@ -505,7 +512,7 @@ def _arrival_costs(
     out = np.zeros((n, len(ACTION_DELTAS)))
     arrive = np.all(nxt_cells == snapshot.goals[rows][:, None, :], axis=2)
     rr, cc = np.divmod(np.arange(h * w), w)
-    for k in np.flatnonzero(arrive.any(axis=1)):
+    for k in np.flatnonzero(arrive.any(axis=1) & which):
         gr, gc = divmod(int(goals[k]), w)
         d2 = (rr - gr) ** 2 + (cc - gc) ** 2
         lim2 = (snapshot.safe_distances[:, int(types[k])] / snapshot.cell_um) ** 2  # per type

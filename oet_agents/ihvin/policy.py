@@ -42,9 +42,9 @@ DECODES = ("argmax", "safe")
 #: The safe decoding's options of ``make_policy("ihvin-gat-guided")``: the model's logits
 #: plus twice the static shortest-path scores, a two-cell yield, arrivals that cost half
 #: the path they add to the other beads, beads stalled for 12 steps that follow the same
-#: scores with their yield and half a cell of noise, and beads in a stalled bead's way
-#: that give way to a siding for up to 10 steps (chosen on validation seeds
-#: 20000-20119, docs/ihvin_gat.md).
+#: scores with their yield and half a cell of noise (and arrive without waiting for the
+#: others), and beads in a stalled bead's way that give way to a siding for up to 15
+#: steps (chosen on validation seeds 20000-20239, docs/ihvin_gat.md).
 GUIDED: dict[str, float | bool | int] = {
     "path_prior": 2.0,
     "yield_cost": 2.0,
@@ -52,7 +52,7 @@ GUIDED: dict[str, float | bool | int] = {
     "stall_patience": 12,
     "stall_yield": True,
     "stall_noise": 0.5,
-    "give_way": 10,
+    "give_way": 15,
 }
 
 #: File name (in ``oet_agents/checkpoints/``) of the checkpoint that ships with the package.
@@ -161,7 +161,8 @@ class IHVINGATPolicy:
             arrival_cost: With ``path_prior``: a move that arrives costs this many times
                 the lengthening of the other beads' shortest static paths that the
                 arrived bead would cause (``path_prior``'s ``arrival_cost``), so that a
-                bead whose goal lies on others' way arrives after them; 0: not counted.
+                bead whose goal lies on others' way arrives after them; a stalled bead
+                does not wait for them any longer; 0: not counted.
 
         Raises:
             ValueError: for an unknown ``decode`` or ``order``, a negative margin, noise,
@@ -305,6 +306,8 @@ class IHVINGATPolicy:
             scores = logits.numpy().astype(np.float64)
             # moves into active beads' cells, which pushes may take (else unused)
             unmasked = raw.numpy().astype(np.float64) if self.push_depth else scores
+            stalls = self._stalled(snapshot, active)
+            stalled = stalls > 0
             prior = None
             if self.path_prior > 0:
                 prior = path_prior(
@@ -316,14 +319,13 @@ class IHVINGATPolicy:
                     horizon=self.yield_horizon,
                     margin_um=self.margin_um,
                     graphs=self._graphs,
-                    arrival_cost=self.arrival_cost,
+                    # a stalled bead no longer waits for others before arriving
+                    arrival_cost=np.where(stalled, 0.0, self.arrival_cost),
                 )
                 masked = np.where(np.isfinite(scores), prior, -np.inf)
                 top = masked.max(axis=1, keepdims=True)
                 ok = np.isfinite(top[:, 0])
                 scores[ok] = scores[ok] + self.path_prior * (masked[ok] - top[ok])
-            stalls = self._stalled(snapshot, active)
-            stalled = stalls > 0
             if stalled.any() and self.stall_yield and prior is not None:
                 sub = prior[stalled].copy()  # the path prior with yielding, not the logits
                 if not self.push_depth:
