@@ -25,6 +25,15 @@ def _snapshot(**cfg):
     return next(iter(infos.values()))["snapshot"]
 
 
+#: Bead a crosses the grid along row 8; bead b stands next to its goal (7, 8), which lies
+#: on a's shortest path, 7 cells ahead of it.
+GOAL_ON_THE_WAY = dict(
+    bead_counts=(2, 0, 0),
+    starts_um=(_um((8, 1)), _um((6, 8))),
+    goals_um=(_um((8, 14)), _um((7, 8))),
+)
+
+
 def _logits(*preferred):
     """One row per bead: its preferred moves in order (then STOP), the rest forbidden."""
     out = np.full((len(preferred), 9), NEG)
@@ -233,13 +242,8 @@ def test_detour_scores_lead_around_a_wall():
 
 
 def test_path_prior_is_the_detour_field_and_a_bead_near_its_goal_yields():
-    # bead a crosses the grid along row 8; bead b stands next to its goal (8, 8), which
-    # lies on a's shortest path, 7 cells ahead of it (beyond the 6-cell horizon)
-    snap = _snapshot(
-        bead_counts=(2, 0, 0),
-        starts_um=(_um((8, 1)), _um((6, 8))),
-        goals_um=(_um((8, 14)), _um((7, 8))),
-    )
+    # b's goal is 7 cells ahead of a (beyond the 6-cell horizon)
+    snap = _snapshot(**GOAL_ON_THE_WAY)
     a, b = snap.agent_ids
     logits = np.zeros((2, 9))
     base = path_prior(snap, [a, b], logits)
@@ -315,12 +319,7 @@ def _path_cost(snap, agent):
 def test_an_arrival_costs_what_it_adds_to_the_others_paths():
     from oet_agents.ihvin.decode import CUT_OFF_CELLS
 
-    # b stands next to its goal (7, 8), which lies on a's shortest path along row 8
-    snap = _snapshot(
-        bead_counts=(2, 0, 0),
-        starts_um=(_um((8, 1)), _um((6, 8))),
-        goals_um=(_um((8, 14)), _um((7, 8))),
-    )
+    snap = _snapshot(**GOAL_ON_THE_WAY)
     a, b = snap.agent_ids
     logits = np.zeros((2, 9))
     base = path_prior(snap, [a, b], logits)
@@ -350,8 +349,7 @@ def test_an_arrival_costs_what_it_adds_to_the_others_paths():
 
 
 def test_the_policy_holds_an_arrival_on_another_beads_way():
-    cfg = dict(SMALL, bead_counts=(2, 0, 0), starts_um=(_um((8, 1)), _um((6, 8))),
-               goals_um=(_um((8, 14)), _um((7, 8))))  # fmt: skip
+    cfg = dict(SMALL, **GOAL_ON_THE_WAY)
     observations, infos = oet_gym.parallel_env(**cfg).reset(seed=0)
     a, b = next(iter(infos.values()))["snapshot"].agent_ids
     model = IHVINGAT(IHVINGATConfig(grid_shape=(16, 16)))
