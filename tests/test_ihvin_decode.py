@@ -352,6 +352,9 @@ def test_the_policy_holds_an_arrival_on_another_beads_way():
     cfg = dict(SMALL, **GOAL_ON_THE_WAY)
     observations, infos = oet_gym.parallel_env(**cfg).reset(seed=0)
     a, b = next(iter(infos.values()))["snapshot"].agent_ids
+    import torch
+
+    torch.manual_seed(0)
     model = IHVINGAT(IHVINGATConfig(grid_shape=(16, 16)))
     moves = {}
     for cost in (0.0, 1.0):  # the prior outweighs the untrained model's logits
