@@ -445,10 +445,11 @@ def path_prior(
         u = int(cells[k])
         remaining[k] = dist[u]
         paths.append(_descend(dist, descent, u) if yield_cost > 0 or arrivals.any() else [])
+    arrive = np.all(nxt_cells == snapshot.goals[rows][:, None, :], axis=2)  # (n, 9)
     if arrivals.any() and n > 1:
         out -= weights[:, None] * _arrival_costs(
-            snapshot, rows, cells, goals, types, nxt_cells, free, cache, paths, remaining,
-            arrivals,
+            snapshot, cells, goals, types, arrive & arrivals[:, None], free, cache, paths,
+            remaining,
         )  # fmt: skip
     if yield_cost <= 0 or n < 2:
         return out
@@ -459,7 +460,6 @@ def path_prior(
     order = np.concatenate([np.arange(len(p)) for p in paths])
     flat = np.concatenate([np.asarray(p, dtype=np.int64) for p in paths])
     path_rc = np.stack(np.divmod(flat, w), axis=1)
-    arrive = np.all(nxt_cells == snapshot.goals[rows][:, None, :], axis=2)  # (n, 9)
     rem, mine = remaining[owner][None, :], remaining[:, None]
     ahead = (rem > mine) | ((rem == mine) & (owner < np.arange(n)[:, None]))  # (n, L)
     # limit², in cells², between bead k and the owner of path cell l: (n, L)
@@ -490,33 +490,30 @@ CUT_OFF_CELLS = 100.0
 
 def _arrival_costs(
     snapshot: TaskSnapshot,
-    rows: np.ndarray,
     cells: np.ndarray,
     goals: np.ndarray,
     types: np.ndarray,
-    nxt_cells: np.ndarray,
+    arrive: np.ndarray,
     free: np.ndarray,
     cache: dict,
     paths: list[list[int]],
     remaining: np.ndarray,
-    which: np.ndarray,
 ) -> np.ndarray:
-    """``(n, 9)``: per arriving move, how much longer the others' static paths become.
+    """``(n, 9)``: per arriving move (``arrive``), how much longer the others' paths get.
 
     Only beads whose path (their cell included) passes where the arrived bead would
-    block them can get longer; their distances are recomputed on the free mask with the
-    arrival added (its graphs go into ``cache``: when the bead does arrive they are
-    reused).
+    block them (:func:`oet_agents.mapf.problem.arrived_footprint`, as the free cells of
+    the next step will) can get longer; their distances are recomputed on the free mask
+    with the arrival added (its graphs go into ``cache``: when the bead does arrive they
+    are reused).
     """
-    n, (h, w) = len(rows), snapshot.grid_shape
-    out = np.zeros((n, len(ACTION_DELTAS)))
-    arrive = np.all(nxt_cells == snapshot.goals[rows][:, None, :], axis=2)
-    rr, cc = np.divmod(np.arange(h * w), w)
-    for k in np.flatnonzero(arrive.any(axis=1) & which):
-        gr, gc = divmod(int(goals[k]), w)
-        d2 = (rr - gr) ** 2 + (cc - gc) ** 2
-        lim2 = (snapshot.safe_distances[:, int(types[k])] / snapshot.cell_um) ** 2  # per type
-        blocked = d2[None, :] < lim2[:, None]  # (T, cells)
+    from oet_agents.mapf.problem import arrived_footprint
+
+    n, w = len(cells), snapshot.grid_shape[1]
+    out = np.zeros(arrive.shape)
+    for k in np.flatnonzero(arrive.any(axis=1)):
+        goal = np.array(divmod(int(goals[k]), w))
+        blocked = arrived_footprint(snapshot, goal, int(types[k])).reshape(len(free), -1)
         longer = 0.0
         after = None
         for j in range(n):

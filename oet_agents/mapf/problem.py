@@ -38,6 +38,18 @@ __all__ = ["CLASSIC_RADIUS", "MAPFProblem"]
 CLASSIC_RADIUS = 0.5
 
 
+def arrived_footprint(snapshot: TaskSnapshot, cell: np.ndarray, kind: int) -> np.ndarray:
+    """``(T, H, W)``: the cells a bead of type ``kind`` arrived at ``cell`` blocks, per type.
+
+    A bead of type t may not stand closer than r_s[t][kind] (in cells) to it.
+    """
+    h, w = snapshot.grid_shape
+    rr, cc = np.mgrid[0:h, 0:w]
+    d2 = (rr - int(cell[0])) ** 2 + (cc - int(cell[1])) ** 2
+    limit = np.asarray(snapshot.safe_distances)[:, kind] / snapshot.cell_um  # per type
+    return d2[None] < (limit * limit)[:, None, None]
+
+
 def _frozen(arr: np.ndarray) -> np.ndarray:
     arr = np.array(arr)
     arr.setflags(write=False)
@@ -188,15 +200,8 @@ class MAPFProblem:
             blocked |= inflated_disc_masks(
                 d[:, :2], d[:, 2] + debris_margin_um, snapshot.bead_radii, cell, (h, w)
             )
-        arrived = np.flatnonzero(status == ARRIVED)
-        if len(arrived):
-            rr, cc = np.mgrid[0:h, 0:w]
-            for b in arrived:
-                r0, c0 = snapshot.cells[b]
-                d2 = (rr - r0) ** 2 + (cc - c0) ** 2
-                for t in range(n_types):
-                    limit = snapshot.safe_distances[t, snapshot.agent_types[b]] / cell
-                    blocked[t] |= d2 < limit * limit
+        for b in np.flatnonzero(status == ARRIVED):
+            blocked |= arrived_footprint(snapshot, snapshot.cells[b], int(snapshot.agent_types[b]))
         types = snapshot.agent_types[idx]
         base = snapshot.safe_distances[types[:, None], types[None, :]] / cell
         radius = base + safety_margin_um / cell
