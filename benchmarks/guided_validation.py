@@ -66,17 +66,22 @@ def validate(args: argparse.Namespace, options: dict[str, Any], seeds: list[int]
     t0 = time.perf_counter()
     result = evaluate(("ihvin-gat", options), config, seeds=seeds, workers=args.workers,
                       progress=False)  # fmt: skip
-    pis, failed = [], []
+    pis, failed, by_seed = [], [], {}
     for r in result.records:
         solved, soc = costs[str(r.seed)]
         if not r.success:
             failed.append(r.seed)
         elif solved and soc > 0:
             pis.append((r.sum_of_costs - soc) / soc)
+            by_seed[r.seed] = pis[-1]
     sr = 1 - len(failed) / len(seeds)
     print(f"{args.beads} beads, seeds {seeds[0]}..{seeds[-1]}: SR {100 * sr:.1f} %, "
-          f"PI {100 * float(np.mean(pis)):.2f} % (over {len(pis)}), failed {failed}, "
+          f"PI {100 * float(np.mean(pis)):.2f} % (over {len(pis)}; median "
+          f"{100 * float(np.median(pis)):.2f}, quartiles {100 * np.percentile(pis, 25):.2f}"
+          f"-{100 * np.percentile(pis, 75):.2f}, max {100 * max(pis):.1f}), failed {failed}, "
           f"{time.perf_counter() - t0:.0f} s")  # fmt: skip
+    worst = sorted(by_seed, key=by_seed.__getitem__, reverse=True)[:10]
+    print("largest PI:", ", ".join(f"{s} {100 * by_seed[s]:.1f} %" for s in worst))
 
 
 def _path_cost(snapshot: Any, agent: str, free: np.ndarray) -> float:

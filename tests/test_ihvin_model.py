@@ -369,6 +369,28 @@ def test_compiled_branches_give_the_eager_outputs_for_any_bead_count(variant):
     assert model._inference is None
 
 
+def test_the_same_weights_reuse_their_compiled_graphs_and_new_weights_do_not():
+    # PyTorch never frees a traced graph; a process that loads the same model again
+    # (a worker running many cases) must not trace it again.
+    if not hasattr(torch.jit, "trace"):
+        pytest.skip("TorchScript unavailable in this PyTorch")
+    first, again = make_model("ihvin-gat", seed=6), make_model("ihvin-gat", seed=6)
+    assert first.compile_for_inference() and again.compile_for_inference()
+    assert again._inference is first._inference
+    other = make_model("ihvin-gat", seed=7)
+    assert other.compile_for_inference()
+    assert other._inference[0] is not first._inference[0]
+    eager = make_model("ihvin-gat", seed=7)
+    with torch.no_grad():
+        inp = scene(1, 5, seed=2)
+        torch.testing.assert_close(other(**inp), eager(**inp), rtol=1e-5, atol=1e-5)
+    # one weight changed in place (as an optimiser step does): traced afresh
+    with torch.no_grad():
+        next(again.parameters()).add_(0.5)
+    again.compile_for_inference()
+    assert again._inference is not first._inference
+
+
 @pytest.mark.parametrize("variant", ["ihvin-gat", "vin"])
 def test_folded_hvin_is_the_same_function(variant):
     model = make_model(variant, seed=6)

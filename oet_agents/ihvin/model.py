@@ -14,8 +14,10 @@ enter the graph, and their logits are 0. Positions and r_s are in cells.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+from collections import OrderedDict
 import warnings
 import zipfile
 from collections.abc import Callable
@@ -34,6 +36,14 @@ __all__ = ["CHECKPOINT_FORMAT", "IHVINGAT", "CheckpointError"]
 
 #: Tag stored in every checkpoint, checked on load.
 CHECKPOINT_FORMAT = "oet_agents.ihvin.IHVINGAT/1"
+
+#: How many sets of frozen inference graphs :meth:`IHVINGAT.compile_for_inference` keeps,
+#: by config and weights. PyTorch never frees a traced graph (its global compilation unit
+#: holds it, pytorch/pytorch#35600; about 20 MB each here), so a process that builds the
+#: same policy again and again (a worker running many cases, a sweep over decoding
+#: options) reuses them instead of tracing anew.
+COMPILED_CACHE_SIZE = 16
+_COMPILED: OrderedDict[tuple[str, str, int, str], tuple[Any, Any]] = OrderedDict()
 
 
 class CheckpointError(ValueError):
@@ -504,8 +514,17 @@ class IHVINGAT(nn.Module):
         ``inference_mode``); :meth:`train` and :meth:`load_state_dict` drop them, so they
         never run stale weights. Returns False (and stays eager) if tracing fails on this
         platform (or a PyTorch without TorchScript).
+
+        A model with the same config and weights as one compiled before in this process
+        gets that one's graphs (the last :data:`COMPILED_CACHE_SIZE` are kept), since
+        PyTorch never frees a traced graph.
         """
         self.eval()
+        key = self._weights_key(example_beads)
+        if key in _COMPILED:
+            _COMPILED.move_to_end(key)
+            self._inference = _COMPILED[key]
+            return True
         h, w = self.config.grid_shape
         example = torch.zeros(example_beads, 3, h, w, device=self.pair_index.device)
         try:
@@ -525,7 +544,20 @@ class IHVINGAT(nn.Module):
             self._inference = None
             return False
         self._inference = (frozen[0], frozen[1])
+        _COMPILED[key] = self._inference
+        while len(_COMPILED) > COMPILED_CACHE_SIZE:
+            _COMPILED.popitem(last=False)
         return True
+
+    def _weights_key(self, example_beads: int) -> tuple[str, str, int, str]:
+        """What the frozen graphs depend on: config, weights (a digest), example, device."""
+        digest = hashlib.sha256()
+        for name, tensor in self.state_dict().items():
+            digest.update(name.encode())
+            digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+        device = str(self.pair_index.device)
+        return (json.dumps(self.config.to_dict(), sort_keys=True), digest.hexdigest(),
+                example_beads, device)  # fmt: skip
 
     _inference: tuple[Any, Any] | None = None
 
