@@ -17,9 +17,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from collections import OrderedDict
 import warnings
 import zipfile
+from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
