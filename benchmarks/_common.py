@@ -22,6 +22,7 @@ def metric_row(result: Any) -> dict[str, Any]:
         "AR": s.accuracy_rate,
         "SR": s.success_rate,
         "PI": s.path_increase,
+        "PI_quartiles": s.path_increase_quartiles,
         "escapes": int(sum(r.escapes for r in records)),
         "collisions": int(sum(r.collisions for r in records)),
         "expert_SR": sum(bool(r.expert_success) for r in records) / max(len(records), 1),

@@ -57,6 +57,11 @@ PAPER = {  # Table II of the paper: AR, SR, PI in %
 }
 
 
+def _quartiles(q: Any) -> str:
+    """The PI quartiles (25th / median / 75th percentile) in %, or a dash."""
+    return "–" if q is None else "/".join(f"{100 * v:.1f}" for v in q)
+
+
 def _pct(x: float | None) -> str:
     return "–" if x is None or np.isnan(x) else f"{100 * x:.1f}"
 
@@ -298,7 +303,7 @@ def main() -> None:
     print(
         f"{'model':22s} {'beads':>5s} {'mode':>6s} {'AR %':>6s} {'SR %':>6s} {'PI %':>6s} "
         f"{'esc.':>4s} {'coll.':>5s} {'expert SR':>9s} {'repl. %':>7s} {'dec. ms':>7s} "
-        f"{'paper AR/SR/PI':>16s} {'wall s':>7s}"
+        f"{'paper AR/SR/PI':>16s} {'wall s':>7s} {'PI quartiles %':>16s}"
     )
     skip = {"raw": args.no_raw, "safe": args.no_safe, "guided": args.no_guided,
             "shield": args.no_shield}  # fmt: skip
@@ -319,7 +324,7 @@ def main() -> None:
             f"{_pct(row['SR']):>6s} {_pct(row['PI']):>6s} {row['escapes']:4d} "
             f"{row['collisions']:5d} {_pct(row['expert_SR']):>9s} "
             f"{_pct(rate) if mode != 'raw' else '–':>7s} {row['decision_median_ms']:7.1f} "
-            f"{paper:>16s} {row['wall_s']:7.0f}",
+            f"{paper:>16s} {row['wall_s']:7.0f} {_quartiles(row['PI_quartiles']):>16s}",
             flush=True,
         )
     timing = {th: forward_times(path, threads=th) for th in (1, 2)}

@@ -133,6 +133,8 @@ class EvaluationSummary:
         path_increase: PI: mean of the per-episode path increases over the episodes where
             both the policy and the expert succeeded (None: no expert or no such episode).
         path_increase_episodes: Number of episodes PI is averaged over.
+        path_increase_quartiles: The 25th, 50th and 75th percentiles of those per-episode
+            path increases (the mean is pulled up by a few long episodes; None as PI).
         accuracy_rate: AR: agreeing agent-steps over all agent-steps, pooled over every
             episode (None: no expert).
         ar_decisions: Agent-steps AR is computed over (None: no expert).
@@ -154,6 +156,7 @@ class EvaluationSummary:
     arrived_fraction: float
     path_increase: float | None
     path_increase_episodes: int
+    path_increase_quartiles: tuple[float, float, float] | None
     accuracy_rate: float | None
     ar_decisions: int | None
     expert_success_rate: float | None
@@ -184,6 +187,9 @@ class EvaluationSummary:
             arrived_fraction=float(np.mean([r.arrived / r.n_agents for r in records])),
             path_increase=float(np.mean(pis)) if pis else None,
             path_increase_episodes=len(pis),
+            path_increase_quartiles=(
+                tuple(float(q) for q in np.percentile(pis, [25, 50, 75])) if pis else None
+            ),
             accuracy_rate=agreements / decisions if with_expert and decisions else None,
             ar_decisions=decisions if with_expert else None,
             expert_success_rate=(

@@ -83,6 +83,7 @@ def test_stop_policy_fails_and_disagrees_with_a_moving_expert():
     assert s.success_rate == 0.0 and s.successes == 0
     assert s.expert_success_rate == 1.0
     assert s.path_increase is None and s.path_increase_episodes == 0
+    assert s.path_increase_quartiles is None
     assert s.accuracy_rate == 0.0  # greedy always moves RIGHT on the line
     assert s.ar_decisions == 2 * LINE["max_steps"]
     assert s.makespan_mean is None and s.sum_of_costs_mean is None
@@ -101,6 +102,19 @@ def test_path_increase_and_accuracy_on_a_crafted_detour():
     # only the first step differs from what greedy would do on the same observation
     assert (r.ar_agreements, r.ar_decisions) == (8, 9)
     assert r.makespan == 9 and r.expert_makespan == 8
+
+
+def test_path_increase_quartiles_are_those_of_the_episodes_with_one():
+    from dataclasses import replace
+
+    from oet_agents.evaluation import EvaluationSummary
+
+    result = _run("greedy", SMALL, episodes=4, expert="greedy")
+    values = [0.3, None, 0.0, 0.1]
+    records = [replace(r, path_increase=v) for r, v in zip(result.records, values, strict=True)]
+    s = EvaluationSummary.of(records)
+    assert s.path_increase == pytest.approx(0.4 / 3) and s.path_increase_episodes == 3
+    assert s.path_increase_quartiles == pytest.approx((0.05, 0.1, 0.2))
 
 
 def test_no_expert_reports_none():
