@@ -121,6 +121,14 @@ class EpisodeRecord:
         return {k: v for k, v in asdict(self).items() if k not in TIMING_FIELDS}
 
 
+def _quartiles(values: Sequence[float]) -> tuple[float, float, float] | None:
+    """25th, 50th and 75th percentiles of ``values`` (None if empty)."""
+    if not values:
+        return None
+    q1, q2, q3 = (float(q) for q in np.percentile(values, [25, 50, 75]))
+    return q1, q2, q3
+
+
 @dataclass(frozen=True)
 class EvaluationSummary:
     """Aggregates over the episodes of an :class:`EvaluationResult`.
@@ -187,9 +195,7 @@ class EvaluationSummary:
             arrived_fraction=float(np.mean([r.arrived / r.n_agents for r in records])),
             path_increase=float(np.mean(pis)) if pis else None,
             path_increase_episodes=len(pis),
-            path_increase_quartiles=(
-                tuple(float(q) for q in np.percentile(pis, [25, 50, 75])) if pis else None
-            ),
+            path_increase_quartiles=_quartiles(pis),
             accuracy_rate=agreements / decisions if with_expert and decisions else None,
             ar_decisions=decisions if with_expert else None,
             expert_success_rate=(

@@ -483,6 +483,7 @@ def _train(args: argparse.Namespace) -> int:
             targets=args.targets,
             unsafe_weight=args.unsafe_weight,
             mask_logits=args.mask_logits,
+            conflict_weight=args.conflict_weight,
             progress=not args.quiet,
         )
     except TrainError as exc:
@@ -597,6 +598,13 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         default=0.0,
         help="weight of the penalty -log(1 - P(moves inside r_s of another bead's expert "
         "move)) (default 0)",
+    )
+    tr.add_argument(
+        "--conflict-weight",
+        type=float,
+        default=0.0,
+        help="weight of the expected pairs of beads whose moves, drawn from the model's own "
+        "masked policies, come inside r_s, per bead (default 0)",
     )
     tr.add_argument(
         "--mask-logits",

@@ -22,8 +22,11 @@ from oet_agents.ihvin.train import (  # noqa: E402
     TrainError,
     augment_scene,
     batch_loss,
+    collate,
+    collate_targets,
     load_scenes,
     mean_loss,
+    scene_conflicts,
     scene_targets,
     train,
 )
@@ -273,6 +276,62 @@ def test_safe_ties_objective_bounds_and_training(data: Path, tmp_path: Path) -> 
         _config(data, tmp_path, targets="best")
     with pytest.raises(TrainError, match="unsafe_weight -1"):
         _config(data, tmp_path, unsafe_weight=-1.0)
+
+
+def test_scene_conflicts_are_the_joint_moves_that_come_inside_r_s() -> None:
+    # Bead 0 at (8, 4), bead 1 three cells to its right at (8, 7), r_s 1.5 cells.
+    c = scene_conflicts(_two_bead_scene(other=(8, 7)))
+    assert c.shape == (2, 9, 2, 9)
+    assert c[0, Action.RIGHT, 1, Action.LEFT] and c[1, Action.LEFT, 0, Action.RIGHT]  # 1 apart
+    assert not c[0, Action.RIGHT, 1, Action.STOP]  # 2 cells apart: safe
+    assert not c[0, Action.RIGHT, 1, Action.RIGHT]  # both go right: stay 3 apart
+    assert not c[:, Action.STOP, :, Action.STOP].any()
+    assert not c[0, :, 0].any() and not c[1, :, 1].any()
+    np.testing.assert_array_equal(c, c.transpose(2, 3, 0, 1))  # the pair, either way round
+    # Far apart: nothing conflicts; already inside r_s: the pair does not count.
+    assert not scene_conflicts(_two_bead_scene(other=(2, 14))).any()
+    assert not scene_conflicts(_two_bead_scene(other=(8, 5))).any()
+
+
+def test_scene_conflicts_commute_with_the_symmetries(data: Path) -> None:
+    perms = dihedral_action_permutations()
+    scenes = load_scenes(data, "train", limit=20)
+    for scene in scenes:
+        base = scene_conflicts(scene)
+        for g in range(8):
+            mine = scene_conflicts(augment_scene(scene, g))
+            p = perms[g]
+            np.testing.assert_array_equal(mine[:, p][:, :, :, p], base)
+    assert any(scene_conflicts(s).any() for s in scenes)
+
+
+def test_conflict_weight_penalises_the_models_own_joint_conflicts(
+    data: Path, tmp_path: Path
+) -> None:
+    scenes = load_scenes(data, "train", limit=32)
+    torch.manual_seed(0)
+    model = IHVINGAT(IHVINGATConfig(grid_shape=(16, 16), **SMALL)).requires_grad_(False)
+    ce, n = batch_loss(model, scenes)
+    penalised, m = batch_loss(model, scenes, conflict_weight=1.0)
+    assert n == m and float(penalised) > float(ce)  # some joint moves conflict
+    # Two beads facing each other, untrained: only the conflict term differs, and it is
+    # the product of their probabilities of the conflicting moves, halved per pair twice.
+    scene = _two_bead_scene(other=(8, 7))
+    scene = Scene(**{**vars(scene), "rs": np.full((3, 3), 1.5, dtype=np.float32)})
+    inputs, labels = collate([scene])
+    logits = model(**inputs)
+    sets = collate_targets([scene], 2)
+    allowed = sets[2] | torch.nn.functional.one_hot(labels, 9).bool()
+    p = torch.softmax(logits.masked_fill(~allowed, float("-inf")), dim=-1)[0]
+    c = torch.from_numpy(scene_conflicts(scene)).float()
+    want = float(torch.einsum("ja,jakb,kb->", p, c, p)) / 2 / 2  # per pair, per bead
+    plain, _ = batch_loss(model, [scene])
+    total, _ = batch_loss(model, [scene], conflict_weight=3.0)
+    assert float(total) - float(plain) == pytest.approx(3.0 * want, rel=1e-5)
+    result = train(_config(data, tmp_path, epochs=2, val_cases=0, conflict_weight=1.0))
+    assert 0.0 <= result.history[-1]["val_conflict_rate"] < 1.0
+    with pytest.raises(TrainError, match="conflict_weight -1"):
+        _config(data, tmp_path, conflict_weight=-1.0)
 
 
 # ---------------------------------------------------------------------- policy

@@ -129,6 +129,11 @@ class TrainConfig:
         mask_logits: Train on the logits masked as the policy masks them (moves out of the
             workspace or into occupied cells get probability 0; the expert's own move and
             STOP stay allowed).
+        conflict_weight: Weight of the expected number of *joint* conflicts per bead under
+            the model's own masked policies (:func:`scene_conflicts`: two beads whose moves,
+            drawn independently from their predicted distributions, bring them inside r_s;
+            0: none). Unlike ``unsafe_weight`` it does not assume that the other bead makes
+            its expert move; the argmax policy's beads all follow the model.
         progress: Show tqdm progress bars.
     """
 
@@ -155,6 +160,7 @@ class TrainConfig:
     targets: str = "expert"
     unsafe_weight: float = 0.0
     mask_logits: bool = False
+    conflict_weight: float = 0.0
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -168,6 +174,10 @@ class TrainConfig:
             raise TrainError(f"targets {self.targets!r}: expected one of {', '.join(TARGETS)}")
         if not (self.unsafe_weight >= 0 and math.isfinite(self.unsafe_weight)):
             raise TrainError(f"unsafe_weight {self.unsafe_weight!r}: expected a finite number >= 0")
+        if not (self.conflict_weight >= 0 and math.isfinite(self.conflict_weight)):
+            raise TrainError(
+                f"conflict_weight {self.conflict_weight!r}: expected a finite number >= 0"
+            )
         if not (0 <= self.lr_min <= self.lr):
             raise TrainError(f"lr_min {self.lr_min!r}: expected 0 <= lr_min <= lr ({self.lr})")
 
@@ -375,6 +385,41 @@ def scene_targets(scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return allowed, unsafe, movable
 
 
+def scene_conflicts(scene: Scene) -> np.ndarray:
+    """``(A, 9, A, 9)`` bool: bead ``j``'s move ``a`` and bead ``k``'s move ``b`` conflict.
+
+    Two moves conflict when the closest approach of the two straight moves (as the env
+    checks) is below the pair's r_s. Pairs already inside r_s, and a bead with itself, do
+    not count; two beads that both stay never newly conflict. Computed from the scene
+    alone, so it commutes with :func:`augment_scene` (tested).
+    """
+    s = scene.unpacked()
+    types = np.asarray(s.types, dtype=np.int64)
+    n = len(types)
+    delta = ACTION_DELTAS.astype(np.float64)
+    pos = s.positions.astype(np.float64)
+    mine = pos[:, None, None, None, :]
+    theirs = pos[None, None, :, None, :]
+    gap = min_distance_during_moves(
+        mine, mine + delta[None, :, None, None, :], theirs, theirs + delta[None, None, None]
+    )  # (A, 9, A, 9)
+    limit = s.rs[types[:, None], types[None, :]].astype(np.float64)  # (A, A)
+    inside = np.linalg.norm(pos[:, None] - pos[None], axis=-1) < limit
+    out = (gap < limit[:, None, :, None]) & ~inside[:, None, :, None]
+    out[np.arange(n), :, np.arange(n)] = False
+    return out
+
+
+def collate_conflicts(scenes: Sequence[Scene], n: int) -> Tensor:
+    """:func:`scene_conflicts` of ``scenes``, padded to ``(B, n, 9, n, 9)`` (padding: False)."""
+    k = ACTION_DELTAS.shape[0]
+    out = torch.zeros(len(scenes), n, k, n, k, dtype=torch.bool)
+    for i, scene in enumerate(scenes):
+        c = scene_conflicts(scene)
+        out[i, : len(c), :, : len(c)] = torch.from_numpy(c)
+    return out
+
+
 def collate_targets(scenes: Sequence[Scene], n: int) -> tuple[Tensor, Tensor, Tensor]:
     """:func:`scene_targets` of ``scenes``, padded to ``(B, n, 9)`` (padding: all False)."""
     out = torch.zeros(3, len(scenes), n, ACTION_DELTAS.shape[0], dtype=torch.bool)
@@ -420,24 +465,48 @@ def _objective(
     return per_bead.mean() if reduction == "mean" else per_bead.sum()
 
 
+def _joint_conflicts(logits: Tensor, labels: Tensor, movable: Tensor, conflicts: Tensor) -> Tensor:
+    """``(B,)``: the expected conflicting pairs per scene (:func:`scene_conflicts`).
+
+    Each bead's policy is the softmax of its logits over the moves the action mask
+    allows (and its expert move, which the mask may call occupied), and the beads draw
+    independently.
+    """
+    allowed = movable | F.one_hot(labels.clamp(min=0), logits.shape[-1]).bool()
+    p = torch.softmax(logits.masked_fill(~allowed, float("-inf")), dim=-1)
+    p = p.masked_fill((labels == IGNORE)[..., None], 0.0)
+    return torch.einsum("bja,bjakc,bkc->b", p, conflicts.to(p.dtype), p) / 2
+
+
 def batch_loss(
     model: IHVINGAT,
     scenes: Sequence[Scene],
     targets: str = "expert",
     unsafe_weight: float = 0.0,
     mask_logits: bool = False,
+    conflict_weight: float = 0.0,
 ) -> tuple[Tensor, int]:
     """Mean loss over the real beads of ``scenes``, and their number.
 
     With the defaults the cross-entropy of the expert actions; ``targets``,
-    ``unsafe_weight`` and ``mask_logits`` as in :class:`TrainConfig`.
+    ``unsafe_weight``, ``mask_logits`` and ``conflict_weight`` as in :class:`TrainConfig`
+    (the conflict term: ``conflict_weight`` times the expected conflicting pairs of the
+    batch per real bead).
     """
     inputs, labels = collate(scenes)
     logits = model(**inputs)
     plain = _plain(targets, unsafe_weight, mask_logits)
-    sets = None if plain else collate_targets(scenes, logits.shape[1])
+    sets = None
+    if not plain or conflict_weight > 0:
+        sets = collate_targets(scenes, logits.shape[1])
     loss = _objective(logits, labels, sets, targets, unsafe_weight, mask_logits)
-    return loss, int((labels != IGNORE).sum())
+    n = int((labels != IGNORE).sum())
+    if conflict_weight > 0:
+        assert sets is not None
+        conflicts = collate_conflicts(scenes, labels.shape[1])
+        expected = _joint_conflicts(logits, labels, sets[2], conflicts)
+        loss = loss + conflict_weight * expected.sum() / max(n, 1)
+    return loss, n
 
 
 @torch.no_grad()
@@ -448,6 +517,7 @@ def validation_metrics(
     targets: str = "expert",
     unsafe_weight: float = 0.0,
     mask_logits: bool = False,
+    conflict_weight: float = 0.0,
 ) -> dict[str, float]:
     """Bead-weighted validation metrics over ``scenes`` (no augmentation; NaN if empty).
 
@@ -459,9 +529,12 @@ def validation_metrics(
     * ``set_accuracy``: the masked argmax is in the target set of :func:`scene_targets`
       (the expert's move or a safe tie).
     * ``unsafe_rate``: the masked argmax is one of :func:`scene_targets`' unsafe moves.
+    * ``conflict_rate``: pairs of beads whose masked argmax moves conflict
+      (:func:`scene_conflicts`), per bead: what the greedy policy would lose there.
     """
     model.eval()
-    keys = ("loss", "accuracy", "masked_accuracy", "set_accuracy", "unsafe_rate")
+    keys = ("loss", "accuracy", "masked_accuracy", "set_accuracy", "unsafe_rate",
+            "conflict_rate")  # fmt: skip
     sums = dict.fromkeys(keys, 0.0)
     count = 0
     for lo in range(0, len(scenes), batch_size):
@@ -479,6 +552,13 @@ def validation_metrics(
         sums["masked_accuracy"] += int((greedy[..., 0] == labels)[real].sum())
         sums["set_accuracy"] += int(allowed.gather(-1, greedy)[..., 0][real].sum())
         sums["unsafe_rate"] += int(unsafe.gather(-1, greedy)[..., 0][real].sum())
+        conflicts = collate_conflicts(batch, labels.shape[1])
+        moves = F.one_hot(greedy[..., 0], logits.shape[-1]).float() * real[..., None]
+        hits = torch.einsum("bja,bjakc,bkc->", moves, conflicts.float(), moves) / 2
+        sums["conflict_rate"] += float(hits)
+        if conflict_weight > 0:
+            expected = _joint_conflicts(logits, labels, movable, conflicts)
+            sums["loss"] += conflict_weight * float(expected.sum())
         count += int(real.sum())
     return {k: (v / count if count else math.nan) for k, v in sums.items()}
 
@@ -659,7 +739,8 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
         buffer = [Scene(**d) for d in state["buffer"]]
 
     perms = 8 if config.augment else 1
-    objective = (config.targets, config.unsafe_weight, config.mask_logits)
+    objective = (config.targets, config.unsafe_weight, config.mask_logits,
+                 config.conflict_weight)  # fmt: skip
     for epoch in range(start, config.epochs):
         # One epoch: shuffled batches of scenes, one random symmetry per scene.
         rng = np.random.default_rng([config.seed, epoch])
@@ -697,6 +778,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
             "val_masked_accuracy": val["masked_accuracy"],
             "val_set_accuracy": val["set_accuracy"],
             "val_unsafe_rate": val["unsafe_rate"],
+            "val_conflict_rate": val["conflict_rate"],
             "val_success": sr,
             "scenes": len(scenes),
             "scenes_seen": min(len(scenes), config.epoch_scenes or len(scenes)),
@@ -734,7 +816,8 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
                 f"epoch {epoch + 1}: train loss {record['train_loss']:.4f}, "
                 f"val loss {val_loss:.4f}, val accuracy {val_accuracy:.3f} "
                 f"(masked {val['masked_accuracy']:.3f}, in set {val['set_accuracy']:.3f}, "
-                f"unsafe {val['unsafe_rate']:.4f}), val success {sr:.2f}"
+                f"unsafe {val['unsafe_rate']:.4f}, conflicts {val['conflict_rate']:.4f}), "
+                f"val success {sr:.2f}"
             )
     model.eval()
     return TrainResult(model=model, history=history, best=best)
