@@ -1,0 +1,187 @@
+"""Probe: distil the guided decoding into the argmax policy, with or without the conflict loss.
+
+The argmax ("raw") policy loses beads because two beads that move at once come inside r_s;
+the guided decoding (``GUIDED``, no expert) never does. This probe fine-tunes the shipped
+model on the guided decoding's own actions, then DAgger-style on the argmax policy's states
+relabelled by the guided decoding (which acts along the rollout, so its stall counters
+follow it), with ``oet_agents.ihvin.train.batch_loss`` and optionally its
+``conflict_weight`` (the expected joint conflicts of the model's own masked policies).
+Tasks are drawn like the data set's (18 beads, kinematic backend); after training, the
+argmax policies of the shipped model and of every round are rolled out on the validation
+seeds (20000 on) at 13, 19 and 25 beads:
+
+    python benchmarks/distill_guided.py --conflict-weight 10 --out runs/distill10
+
+It is a probe, not a training command: nothing it writes ships (``oet train`` trains the
+shipped model, docs/ihvin_gat.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np
+import torch
+from _common import machine_info, split_counts
+
+_STREAM = 77  # seed-sequence key of the probe's cases (not a data set's)
+
+
+def rollout(job: tuple[str | None, str, int, int, int | None]) -> tuple[list[Any], bool]:
+    """One case: the scenes it visits, labelled by the guided decoding, and its success.
+
+    ``job`` = (student checkpoint or None, teacher checkpoint, seed, case, step limit).
+    With a student, the student's argmax policy drives and the teacher labels every step
+    it visits; without, the teacher drives and its own actions are the labels.
+    """
+    import oet_gym
+    from oet_agents import run_episode
+    from oet_agents.dataset_generate import GenerationSpec
+    from oet_agents.ihvin.policy import GUIDED, IHVINGATPolicy
+    from oet_agents.ihvin.train import Scene, _case
+
+    student_path, teacher_path, seed, case, max_steps = job
+    torch.set_num_threads(1)
+    config, reset_seed = _case(GenerationSpec(), np.random.SeedSequence([seed, _STREAM, case]))
+    config = {**config, "backend": "kinematic"}
+    if max_steps:
+        config["max_steps"] = max_steps
+    teacher = IHVINGATPolicy.load(teacher_path, decode="safe", **GUIDED)
+    student = IHVINGATPolicy.load(student_path) if student_path else None
+    scenes: list[Any] = []
+
+    def record(observations: Any, infos: Any, actions: Any) -> None:
+        snap = next(iter(infos.values()))["snapshot"]
+        active = [a for a in observations if int(snap.status[snap.index(a)]) == 0]
+        if not active:
+            return
+        labels = teacher.act(observations, infos) if student is not None else actions
+        scenes.append(
+            Scene(
+                maps=np.stack([observations[a]["maps"] for a in active]).astype(np.uint8),
+                positions=np.stack([observations[a]["position"] for a in active]).astype(
+                    np.float32
+                ),
+                types=np.array([int(observations[a]["bead_type"]) for a in active]),
+                actions=np.array([int(labels[a]) for a in active]),
+                rs=np.asarray(snap.safe_distances / snap.cell_um, dtype=np.float32),
+            ).packed()
+        )
+
+    env = oet_gym.parallel_env(config)
+    teacher.reset(seed=reset_seed)
+    driver = student if student is not None else teacher
+    metrics = run_episode(env, driver, seed=reset_seed, on_decision=record)
+    env.close()
+    return scenes, bool(metrics.success)
+
+
+def raw_rows(path: str | None, episodes: int, beads: list[int]) -> list[str]:
+    """The argmax policy's SR and losses on the validation seeds, one line per bead count."""
+    from oet_agents.evaluation import evaluate
+
+    lines = []
+    for n in beads:
+        result = evaluate(
+            ("ihvin-gat", {} if path is None else {"path": path}),
+            {"bead_counts": split_counts(n), "backend": "kinematic"},
+            seeds=range(20_000, 20_000 + episodes),
+            workers=2,
+            progress=False,
+        )
+        recs = result.records
+        sr = 100 * np.mean([r.success for r in recs])
+        lines.append(
+            f"  {n} beads: SR {sr:.1f} %, escapes {sum(r.escapes for r in recs)}, "
+            f"collisions {sum(r.collisions for r in recs)}, "
+            f"episodes with a loss {sum(r.escapes + r.collisions > 0 for r in recs)}, "
+            f"failed without a loss (step limit) "
+            f"{sum(not r.success and r.escapes + r.collisions == 0 for r in recs)}, "
+            f"arrived {100 * np.mean([r.arrived / r.n_agents for r in recs]):.1f} %"
+        )
+    return lines
+
+
+def main() -> None:
+    """Parse the options, train, evaluate."""
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--out", type=Path, default=Path("runs/distill"))
+    parser.add_argument("--teacher-cases", type=int, default=400)
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--dagger-cases", type=int, default=60)
+    parser.add_argument("--steps", type=int, default=300, help="Adam steps per round")
+    parser.add_argument("--batch-size", type=int, default=16)
+    parser.add_argument("--lr", type=float, default=5e-4)
+    parser.add_argument("--conflict-weight", type=float, default=0.0)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--eval-episodes", type=int, default=40)
+    args = parser.parse_args()
+
+    from oet_agents.ihvin.model import IHVINGAT
+    from oet_agents.ihvin.policy import shipped_checkpoint
+    from oet_agents.ihvin.train import augment_scene, batch_loss
+
+    m = machine_info()
+    print(f"machine: {m['cpu']}, {m['nproc']} CPUs, {m['date']}; {vars(args)}", flush=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    teacher = str(shipped_checkpoint())
+    model = IHVINGAT.load(teacher)
+    optimizer = torch.optim.Adam(model.parameters(), lr=args.lr)
+    rng = np.random.default_rng(args.seed)
+    t0 = time.perf_counter()
+    saved: list[str] = []
+    with ProcessPoolExecutor(2) as pool:
+        jobs = [(None, teacher, args.seed, i, None) for i in range(args.teacher_cases)]
+        scenes: list[Any] = []
+        for new, _ in pool.map(rollout, jobs):
+            scenes += new
+        print(f"teacher rollouts: {len(scenes)} scenes, {time.perf_counter() - t0:.0f} s")
+        case = args.teacher_cases
+        for rnd in range(args.rounds):
+            torch.set_num_threads(2)
+            model.train()
+            total = count = 0.0
+            for _ in range(args.steps):
+                idx = rng.integers(len(scenes), size=args.batch_size)
+                sym = rng.integers(8, size=args.batch_size)
+                batch = [augment_scene(scenes[i], int(g)) for i, g in zip(idx, sym, strict=True)]
+                loss, n = batch_loss(model, batch, conflict_weight=args.conflict_weight)
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+                total, count = total + float(loss.detach()) * n, count + n
+            model.eval()
+            path = str(args.out / f"round{rnd}.pt")
+            model.save(path)
+            saved.append(path)
+            jobs = [(path, teacher, args.seed, case + i, 100) for i in range(args.dagger_cases)]
+            case += args.dagger_cases
+            wins = 0
+            for new, ok in pool.map(rollout, jobs):
+                scenes += new
+                wins += ok
+            print(
+                f"round {rnd}: loss {total / count:.4f}, argmax SR on its {args.dagger_cases} "
+                f"rollouts {wins / args.dagger_cases:.2f}, {len(scenes)} scenes, "
+                f"{time.perf_counter() - t0:.0f} s",
+                flush=True,
+            )
+    beads = [13, 19, 25]
+    print(f"argmax policy, validation seeds 20000..{20_000 + args.eval_episodes - 1}:")
+    for label, path in [("shipped", None), *((Path(p).stem, p) for p in saved[-1:])]:
+        print(label)
+        for line in raw_rows(path, args.eval_episodes, beads):
+            print(line, flush=True)
+
+
+if __name__ == "__main__":
+    main()
