@@ -45,7 +45,7 @@ def rollout(job: tuple[str | None, str, int, int, int | None]) -> tuple[list[Any
     from oet_agents import run_episode
     from oet_agents.dataset_generate import GenerationSpec
     from oet_agents.ihvin.policy import GUIDED, IHVINGATPolicy
-    from oet_agents.ihvin.train import Scene, _case
+    from oet_agents.ihvin.train import _case, step_scene
 
     student_path, teacher_path, seed, case, max_steps = job
     torch.set_num_threads(1)
@@ -63,17 +63,7 @@ def rollout(job: tuple[str | None, str, int, int, int | None]) -> tuple[list[Any
         if not active:
             return
         labels = teacher.act(observations, infos) if student is not None else actions
-        scenes.append(
-            Scene(
-                maps=np.stack([observations[a]["maps"] for a in active]).astype(np.uint8),
-                positions=np.stack([observations[a]["position"] for a in active]).astype(
-                    np.float32
-                ),
-                types=np.array([int(observations[a]["bead_type"]) for a in active]),
-                actions=np.array([int(labels[a]) for a in active]),
-                rs=np.asarray(snap.safe_distances / snap.cell_um, dtype=np.float32),
-            ).packed()
-        )
+        scenes.append(step_scene(observations, snap, active, labels))
 
     env = oet_gym.parallel_env(config)
     teacher.reset(seed=reset_seed)

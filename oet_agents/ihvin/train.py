@@ -595,6 +595,22 @@ def validation_success(model: IHVINGAT, spec: Any, n_cases: int) -> float:
     return wins / n_cases
 
 
+def step_scene(
+    observations: Mapping[str, Any],
+    snapshot: Any,
+    active: Sequence[str],
+    labels: Mapping[str, int],
+) -> Scene:
+    """The bit-packed :class:`Scene` of one env step: ``active``'s inputs and ``labels``."""
+    return Scene(
+        maps=np.stack([observations[a]["maps"] for a in active]).astype(np.uint8),
+        positions=np.stack([observations[a]["position"] for a in active]).astype(np.float32),
+        types=np.array([int(observations[a]["bead_type"]) for a in active]),
+        actions=np.array([int(labels[a]) for a in active]),
+        rs=np.asarray(snapshot.safe_distances / snapshot.cell_um, dtype=np.float32),
+    ).packed()
+
+
 def dagger_scenes(model: IHVINGAT, spec: Any, seed: int, rnd: int, n_cases: int,
                   expert_name: str, time_limit_s: float | None = None,
                   max_steps: int | None = None) -> list[Scene]:  # fmt: skip
@@ -616,18 +632,7 @@ def dagger_scenes(model: IHVINGAT, spec: Any, seed: int, rnd: int, n_cases: int,
         active = [a for a in observations if int(snap.status[snap.index(a)]) == 0]
         if not active:
             return
-        labels = expert.act(observations, infos)
-        scenes.append(
-            Scene(
-                maps=np.stack([observations[a]["maps"] for a in active]).astype(np.uint8),
-                positions=np.stack([observations[a]["position"] for a in active]).astype(
-                    np.float32
-                ),
-                types=np.array([int(observations[a]["bead_type"]) for a in active]),
-                actions=np.array([int(labels[a]) for a in active]),
-                rs=np.asarray(snap.safe_distances / snap.cell_um, dtype=np.float32),
-            ).packed()
-        )
+        scenes.append(step_scene(observations, snap, active, expert.act(observations, infos)))
 
     for i in range(n_cases):
         config, reset_seed = _case(spec, np.random.SeedSequence([seed, _DAGGER_STREAM, rnd, i]))
