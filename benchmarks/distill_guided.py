@@ -10,7 +10,9 @@ Tasks are drawn like the data set's (18 beads, kinematic backend); after trainin
 argmax policies of the shipped model and of every round are rolled out on the validation
 seeds (20000 on) at 13, 19 and 25 beads:
 
-    python benchmarks/distill_guided.py --conflict-weight 10 --out runs/distill10
+    python benchmarks/distill_guided.py --conflict-weight 50 --rounds 5 --steps 400 \
+        --out runs/distill50
+    python benchmarks/distill_guided.py --eval-only runs/ihvin18g/best.pt   # rollouts only
 
 It is a probe, not a training command: nothing it writes ships (``oet train`` trains the
 shipped model, docs/ihvin_gat.md).
@@ -114,7 +116,13 @@ def main() -> None:
     parser.add_argument("--conflict-weight", type=float, default=0.0)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--eval-episodes", type=int, default=40)
+    parser.add_argument("--eval-only", nargs="*", metavar="PT", default=None,
+                        help="only roll out the argmax policies of the shipped model and "
+                        "these checkpoints")  # fmt: skip
     args = parser.parse_args()
+    if args.eval_only is not None:
+        evaluate_models(args.eval_only, args.eval_episodes)
+        return
 
     from oet_agents.ihvin.model import IHVINGAT
     from oet_agents.ihvin.policy import shipped_checkpoint
@@ -165,11 +173,15 @@ def main() -> None:
                 f"{time.perf_counter() - t0:.0f} s",
                 flush=True,
             )
-    beads = [13, 19, 25]
-    print(f"argmax policy, validation seeds 20000..{20_000 + args.eval_episodes - 1}:")
-    for label, path in [("shipped", None), *((Path(p).stem, p) for p in saved[-1:])]:
+    evaluate_models(saved[-1:], args.eval_episodes)
+
+
+def evaluate_models(paths: list[str], episodes: int) -> None:
+    """Print :func:`raw_rows` for the shipped model and each of ``paths``."""
+    print(f"argmax policy, kinematic backend, validation seeds 20000..{20_000 + episodes - 1}:")
+    for label, path in [("shipped", None), *((p, p) for p in paths)]:
         print(label)
-        for line in raw_rows(path, args.eval_episodes, beads):
+        for line in raw_rows(path, episodes, [13, 19, 25]):
             print(line, flush=True)
 
 
