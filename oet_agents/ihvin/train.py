@@ -322,7 +322,9 @@ def collate(scenes: Sequence[Scene]) -> tuple[dict[str, Tensor], Tensor]:
 _SQRT2 = math.sqrt(2.0)
 
 
-def scene_targets(scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def scene_targets(
+    scene: Scene, conflicts: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per bead and action: ``allowed`` (the target set), ``unsafe`` and ``movable``.
 
     All three are ``(A, 9)`` bool, computed from the scene alone (so they commute with
@@ -340,10 +342,11 @@ def scene_targets(scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     * ``movable``: what the policy's action mask allows, read from the occupancy map (the
       cell a move leads to is free; the map is 1 outside the workspace), and STOP. The
       expert's move is not always in it: the expert may follow a bead that leaves the cell.
+
+    ``conflicts`` is the scene's :func:`scene_conflicts` when the caller has it already.
     """
     s = scene.unpacked()
     labels = np.asarray(s.actions, dtype=np.int64)
-    types = np.asarray(s.types, dtype=np.int64)
     n = len(labels)
     h, w = s.maps.shape[-2:]
     idx = np.arange(n)
@@ -363,17 +366,10 @@ def scene_targets(scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ties[:, 0] = False
     ties &= ((labels != 0) & ~on_edge)[:, None]
 
-    # Closest approach of bead j's move a and bead k's expert move: (A, 9, A).
-    pos = s.positions.astype(np.float64)
-    mine, theirs = pos[:, None, None, :], pos[None, None, :, :]
-    gap = min_distance_during_moves(
-        mine, mine + delta[None, :, None, :], theirs, theirs + delta[labels][None, None]
-    )
-    limit = s.rs[types[:, None], types[None, :]].astype(np.float64)  # (A, A)
-    inside = np.linalg.norm(pos[:, None] - pos[None], axis=-1) < limit
-    close = (gap < limit[:, None, :]) & ~inside[:, None, :]
-    close[idx, :, idx] = False
-    unsafe = close.any(axis=-1)
+    # Bead j's move a against bead k's expert move: (A, 9, A).
+    if conflicts is None:
+        conflicts = scene_conflicts(s)
+    unsafe = conflicts[:, :, idx, labels].any(axis=-1)
 
     allowed = ties & ~unsafe
     allowed[idx, labels] = True
@@ -410,21 +406,26 @@ def scene_conflicts(scene: Scene) -> np.ndarray:
     return out
 
 
-def collate_conflicts(scenes: Sequence[Scene], n: int) -> Tensor:
-    """:func:`scene_conflicts` of ``scenes``, padded to ``(B, n, 9, n, 9)`` (padding: False)."""
+def collate_conflicts(tables: Sequence[np.ndarray], n: int) -> Tensor:
+    """:func:`scene_conflicts` tables, padded to ``(B, n, 9, n, 9)`` (padding: False)."""
     k = ACTION_DELTAS.shape[0]
-    out = torch.zeros(len(scenes), n, k, n, k, dtype=torch.bool)
-    for i, scene in enumerate(scenes):
-        c = scene_conflicts(scene)
+    out = torch.zeros(len(tables), n, k, n, k, dtype=torch.bool)
+    for i, c in enumerate(tables):
         out[i, : len(c), :, : len(c)] = torch.from_numpy(c)
     return out
 
 
-def collate_targets(scenes: Sequence[Scene], n: int) -> tuple[Tensor, Tensor, Tensor]:
-    """:func:`scene_targets` of ``scenes``, padded to ``(B, n, 9)`` (padding: all False)."""
+def collate_targets(
+    scenes: Sequence[Scene], n: int, conflicts: Sequence[np.ndarray] | None = None
+) -> tuple[Tensor, Tensor, Tensor]:
+    """:func:`scene_targets` of ``scenes``, padded to ``(B, n, 9)`` (padding: all False).
+
+    ``conflicts``: the scenes' :func:`scene_conflicts`, when the caller has them already.
+    """
     out = torch.zeros(3, len(scenes), n, ACTION_DELTAS.shape[0], dtype=torch.bool)
-    for i, scene in enumerate(scenes):
-        for k, arr in enumerate(scene_targets(scene)):
+    tables = conflicts if conflicts is not None else [None] * len(scenes)
+    for i, (scene, table) in enumerate(zip(scenes, tables, strict=True)):
+        for k, arr in enumerate(scene_targets(scene, table)):
             out[k, i, : len(arr)] = torch.from_numpy(arr)
     return out[0], out[1], out[2]
 
@@ -496,14 +497,15 @@ def batch_loss(
     inputs, labels = collate(scenes)
     logits = model(**inputs)
     plain = _plain(targets, unsafe_weight, mask_logits)
+    tables = [scene_conflicts(s) for s in scenes] if conflict_weight > 0 else None
     sets = None
-    if not plain or conflict_weight > 0:
-        sets = collate_targets(scenes, logits.shape[1])
+    if not plain or tables is not None:
+        sets = collate_targets(scenes, logits.shape[1], tables)
     loss = _objective(logits, labels, sets, targets, unsafe_weight, mask_logits)
     n = int((labels != IGNORE).sum())
-    if conflict_weight > 0:
+    if tables is not None:
         assert sets is not None
-        conflicts = collate_conflicts(scenes, labels.shape[1])
+        conflicts = collate_conflicts(tables, labels.shape[1])
         expected = _joint_conflicts(logits, labels, sets[2], conflicts)
         loss = loss + conflict_weight * expected.sum() / max(n, 1)
     return loss, n
@@ -542,7 +544,8 @@ def validation_metrics(
         inputs, labels = collate(batch)
         logits = model(**inputs)
         real = labels != IGNORE
-        sets = collate_targets(batch, logits.shape[1])
+        tables = [scene_conflicts(s) for s in batch]
+        sets = collate_targets(batch, logits.shape[1], tables)
         sums["loss"] += float(
             _objective(logits, labels, sets, targets, unsafe_weight, mask_logits, "sum")
         )
@@ -552,7 +555,7 @@ def validation_metrics(
         sums["masked_accuracy"] += int((greedy[..., 0] == labels)[real].sum())
         sums["set_accuracy"] += int(allowed.gather(-1, greedy)[..., 0][real].sum())
         sums["unsafe_rate"] += int(unsafe.gather(-1, greedy)[..., 0][real].sum())
-        conflicts = collate_conflicts(batch, labels.shape[1])
+        conflicts = collate_conflicts(tables, labels.shape[1])
         moves = F.one_hot(greedy[..., 0], logits.shape[-1]).float() * real[..., None]
         hits = torch.einsum("bja,bjakc,bkc->", moves, conflicts.float(), moves) / 2
         sums["conflict_rate"] += float(hits)
