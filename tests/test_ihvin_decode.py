@@ -213,6 +213,8 @@ def test_bad_decode_arguments_name_the_problem():
         ({"decode": "safe", "stall_patience": None, "give_way": 5}, "stall_patience"),
         ({"arrival_cost": -1.0}, "arrival_cost"),
         ({"decode": "safe", "arrival_cost": 1.0}, "arrival_cost needs path_prior"),
+        ({"decode": "sample", "temperature": 0.0}, "temperature"),
+        ({"decode": "sample", "temperature": float("nan")}, "temperature"),
     ]:
         with pytest.raises(ValueError, match=name):
             IHVINGATPolicy(model, **kwargs)
@@ -622,3 +624,55 @@ def test_give_way_scores_lead_to_the_nearest_cell_off_the_other_path():
     a, b = snap.agent_ids
     free = free_cells(snap)
     assert np.isneginf(give_way_scores(snap, b, a, static_path(snap, a, free), free)).all()
+
+
+def _sampling_state():
+    import torch
+
+    torch.manual_seed(3)
+    model = IHVINGAT(IHVINGATConfig(grid_shape=(16, 16)))
+    env = oet_gym.parallel_env(**dict(SMALL, bead_counts=(2, 2, 1)))
+    observations, infos = env.reset(seed=4)
+    return model, observations, infos
+
+
+def test_sampling_draws_allowed_moves_with_the_softmax_frequencies():
+    import torch
+
+    from oet_agents.ihvin.inputs import inputs_from_env
+
+    model, observations, infos = _sampling_state()
+    agents = list(observations)
+    with torch.no_grad():
+        logits = model(**inputs_from_env(observations, infos))[0].double()
+    masks = np.stack([np.asarray(infos[a]["action_mask"], bool) for a in agents])
+    masks[:, 0] = True  # STOP is always allowed
+    logits[~torch.from_numpy(masks)] = -np.inf
+    probs = torch.softmax(logits, dim=-1).numpy()
+    policy = IHVINGATPolicy(model, jit=False, decode="sample")
+    counts = np.zeros_like(probs)
+    draws = 600
+    for seed in range(draws):
+        policy.reset(seed=seed)
+        actions = policy.act(observations, infos)
+        for k, a in enumerate(agents):
+            counts[k, actions[a]] += 1
+    assert (counts[~masks] == 0).all()  # never a move the mask forbids
+    # binomial standard error <= 0.02 at 600 draws: 0.07 is more than 3.5 of them
+    assert np.abs(counts / draws - probs).max() < 0.07, (counts / draws - probs).round(3)
+    assert (counts > 0).sum() > len(agents)  # not one move per bead: it does sample
+    assert policy.stats()["actions_total"] == len(agents)  # one act since the last reset
+
+
+def test_sampling_is_seeded_and_tends_to_the_argmax_when_cold():
+    model, observations, infos = _sampling_state()
+    sampler = IHVINGATPolicy(model, jit=False, decode="sample")
+    runs = []
+    for seed in (1, 1, 2):
+        sampler.reset(seed=seed)
+        runs.append([sampler.act(observations, infos) for _ in range(5)])
+    assert runs[0] == runs[1] and runs[0] != runs[2]
+    greedy = IHVINGATPolicy(model, jit=False).act(observations, infos)
+    cold = IHVINGATPolicy(model, jit=False, decode="sample", temperature=1e-4)
+    cold.reset(seed=0)
+    assert all(cold.act(observations, infos) == greedy for _ in range(5))

@@ -3,7 +3,8 @@
 ``IHVINGATPolicy(model).act(observations, infos)`` runs one forward pass over the active
 beads of the step (the same nodes as a training sample: beads the snapshot marks active)
 and picks, per bead, the most likely action among those its action mask allows
-(``decode="argmax"``, the paper's raw policy), or a joint move that keeps the safe
+(``decode="argmax"``, the paper's raw policy), draws it from the model's masked softmax
+(``decode="sample"``, the same raw policy made stochastic), or a joint move that keeps the safe
 distances between moving beads, built from the same logits bead by bead
 (``decode="safe"``, :func:`oet_agents.ihvin.decode.safe_decode`; no expert involved).
 Beads that are no longer active (the parallel env hands over their final observation) get
@@ -29,6 +30,8 @@ from oet_gym.types import AgentID
 
 __all__ = [
     "GUIDED",
+    "SHIPPED",
+    "SHIPPED_SAMPLED",
     "IHVINGATPolicy",
     "make_ihvin_gat",
     "shipped_checkpoint",
@@ -38,7 +41,7 @@ __all__ = [
 _ACTIVE = 0
 
 #: The decodings :class:`IHVINGATPolicy` offers.
-DECODES = ("argmax", "safe")
+DECODES = ("argmax", "sample", "safe")
 #: The safe decoding's options of ``make_policy("ihvin-gat-guided")``: the model's logits
 #: plus twice the static shortest-path scores, a two-cell yield, arrivals that cost half
 #: the path they add to the other beads, beads stalled for 12 steps that follow the same
@@ -55,27 +58,33 @@ GUIDED: dict[str, float | bool | int] = {
     "give_way": 15,
 }
 
-#: File name (in ``oet_agents/checkpoints/``) of the checkpoint that ships with the package.
+#: File name (in ``oet_agents/checkpoints/``) of the checkpoint that ships with the package:
+#: trained on the expert's actions, for the argmax, safe and guided decodings and the shield.
 SHIPPED = "ihvin-gat-18.pt"
+#: The second shipped checkpoint: the first fine-tuned with the joint-conflict loss on the
+#: states of its own sampled policy, for ``decode="sample"`` (``make_policy(
+#: "ihvin-gat-sampled")``; docs/ihvin_gat.md, *The sampled raw policy*).
+SHIPPED_SAMPLED = "ihvin-gat-18-sampled.pt"
 
 
-def shipped_checkpoint() -> Path:
-    """Path of the IHVIN-GAT checkpoint shipped inside the package (trained on 18 beads).
+def shipped_checkpoint(name: str = SHIPPED) -> Path:
+    """Path of an IHVIN-GAT checkpoint shipped inside the package (trained on 18 beads).
 
-    Its model card (data, command, wall time, metrics) is :func:`shipped_model_card`.
+    ``name``: :data:`SHIPPED` (default) or :data:`SHIPPED_SAMPLED`. Its model card (data,
+    commands, wall time, metrics) is :func:`shipped_model_card`.
 
     Raises:
         FileNotFoundError: if the installed package lacks the file.
     """
-    path = Path(__file__).resolve().parents[1] / "checkpoints" / SHIPPED
+    path = Path(__file__).resolve().parents[1] / "checkpoints" / name
     if not path.is_file():
         raise FileNotFoundError(f"the shipped checkpoint {path} is missing from the install")
     return path
 
 
-def shipped_model_card() -> dict[str, Any]:
-    """The shipped checkpoint's model card (``ihvin-gat-18.json`` next to it)."""
-    return dict(json.loads(shipped_checkpoint().with_suffix(".json").read_text("utf-8")))
+def shipped_model_card(name: str = SHIPPED) -> dict[str, Any]:
+    """A shipped checkpoint's model card (the ``.json`` file next to it)."""
+    return dict(json.loads(shipped_checkpoint(name).with_suffix(".json").read_text("utf-8")))
 
 
 class IHVINGATPolicy:
@@ -103,6 +112,7 @@ class IHVINGATPolicy:
         stall_yield: bool = False,
         give_way: int = 0,
         arrival_cost: float = 0.0,
+        temperature: float = 1.0,
     ) -> None:
         """Wrap ``model`` (put in eval mode; it is not copied).
 
@@ -112,7 +122,10 @@ class IHVINGATPolicy:
                 (:meth:`IHVINGAT.compile_for_inference`, same actions, about 1.5 times
                 faster on CPU; built at the first :meth:`act`, so a pickled policy
                 rebuilds them in its worker process).
-            decode: ``"argmax"``: every bead its most likely allowed move. ``"safe"``:
+            decode: ``"argmax"``: every bead its most likely allowed move. ``"sample"``:
+                every bead a move drawn from its masked softmax at ``temperature`` (seeded
+                by :meth:`reset`; still the model alone, no decoding help, but two beads
+                that wait for each other do not wait for good). ``"safe"``:
                 :func:`~oet_agents.ihvin.decode.safe_decode` (the most likely moves that
                 keep r_s + ``margin_um`` between the beads, chosen in ``order``).
             margin_um: The safe decoding's margin on r_s between active beads (1 µm, the
@@ -163,10 +176,13 @@ class IHVINGATPolicy:
                 arrived bead would cause (``path_prior``'s ``arrival_cost``), so that a
                 bead whose goal lies on others' way arrives after them; a stalled bead
                 does not wait for them any longer; 0: not counted.
+            temperature: With ``decode="sample"``: the softmax temperature (1: the model's
+                own distribution; towards 0: the argmax).
 
         Raises:
             ValueError: for an unknown ``decode`` or ``order``, a negative margin, noise,
-                prior, yield or arrival cost, a ``path_prior`` without ``decode="safe"``, or a
+                prior, yield or arrival cost, a temperature that is not > 0, a
+                ``path_prior`` without ``decode="safe"``, or a
                 ``stall_patience`` that is not a positive int or None.
         """
         from oet_agents.ihvin.decode import ORDERS
@@ -180,6 +196,8 @@ class IHVINGATPolicy:
         for name, value in numbers.items():
             if not value >= 0:
                 raise ValueError(f"IHVINGATPolicy: {name} must be >= 0, got {value!r}")
+        if not temperature > 0:
+            raise ValueError(f"IHVINGATPolicy: temperature must be > 0, got {temperature!r}")
         if stall_patience is not None and (
             not isinstance(stall_patience, int) or stall_patience < 1
         ):
@@ -221,6 +239,7 @@ class IHVINGATPolicy:
         self.stall_yield = bool(stall_yield)
         self.give_way = int(give_way)
         self.arrival_cost = float(arrival_cost)
+        self.temperature = float(temperature)
         self.reset()
 
     @classmethod
@@ -232,7 +251,10 @@ class IHVINGATPolicy:
         return cls(IHVINGAT.load(path), **kwargs)
 
     def reset(self, seed: int | None = None) -> None:
-        """Reset the counters and the stall watch; ``seed`` seeds the stall noise."""
+        """Reset the counters and the stall watch; ``seed`` seeds the noise.
+
+        The noise is the stall noise, or the draws of ``decode="sample"``.
+        """
         self.actions_total = self.actions_replaced = 0
         self._best: dict[AgentID, tuple[float, int, tuple[int, int]]] = {}
         self._rng = np.random.default_rng(seed)
@@ -299,7 +321,11 @@ class IHVINGATPolicy:
         logits = logits.masked_fill(~allowed, float("-inf"))
         greedy = dict(zip(active, logits.argmax(dim=-1).tolist(), strict=True))
         chosen = greedy
-        if self.decode == "safe":
+        if self.decode == "sample":  # Gumbel-max: a draw from softmax(logits / T)
+            noise = self._rng.gumbel(size=tuple(logits.shape))
+            drawn = (logits.numpy().astype(np.float64) / self.temperature + noise).argmax(axis=1)
+            chosen = dict(zip(active, drawn.tolist(), strict=True))
+        elif self.decode == "safe":
             from oet_agents.ihvin.decode import detour_scores, free_cells, path_prior, safe_decode
 
             free = free_cells(snapshot, self._free)
