@@ -484,6 +484,7 @@ def _train(args: argparse.Namespace) -> int:
             unsafe_weight=args.unsafe_weight,
             mask_logits=args.mask_logits,
             conflict_weight=args.conflict_weight,
+            rollout_decode=args.rollout_decode,
             progress=not args.quiet,
         )
     except TrainError as exc:
@@ -605,6 +606,13 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         default=0.0,
         help="weight of the expected pairs of beads whose moves, drawn from the model's own "
         "masked policies, come inside r_s, per bead (default 0)",
+    )
+    tr.add_argument(
+        "--rollout-decode",
+        choices=("argmax", "sample"),
+        default="argmax",
+        help="the raw policy of the validation and DAgger rollouts: argmax (default) or "
+        "sample (each bead draws its move from its masked softmax)",
     )
     tr.add_argument(
         "--mask-logits",

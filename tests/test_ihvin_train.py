@@ -189,11 +189,12 @@ def test_cli_train(data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str
     args = ["train", "--data", str(data), "--out", str(out), "--epochs", "1"]
     args += ["--batch-size", "16", "--val-cases", "1", "--quiet", "--model", json.dumps(SMALL)]
     args += ["--targets", "safe-ties", "--unsafe-weight", "0.5", "--mask-logits"]
+    args += ["--rollout-decode", "sample"]
     assert main(args) == 0
     assert "best epoch 1" in capsys.readouterr().out
     saved = torch.load(out / "last.pt", weights_only=False)["config"]
     objective = (saved["targets"], saved["unsafe_weight"], saved["mask_logits"])
-    assert objective == ("safe-ties", 0.5, True)
+    assert objective == ("safe-ties", 0.5, True) and saved["rollout_decode"] == "sample"
     assert main([*args[:6], "2", *args[7:], "--resume"]) == 0
     assert IHVINGATPolicy.load(out / "best.pt").model.config.grid_shape == (16, 16)
     assert main(["train", "--data", str(tmp_path / "none"), "--out", str(out), "--quiet"]) == 2
@@ -428,3 +429,24 @@ def test_dagger_rollouts_stop_at_dagger_max_steps(data: Path) -> None:
     assert len(full) > 6 and 0 < len(short) <= 6
     # The same states, relabelled the same way, up to the cut.
     assert all(np.array_equal(a.actions, b.actions) for a, b in zip(short, full[:3], strict=False))
+
+
+def test_sampled_dagger_rollouts_are_seeded_and_leave_the_greedy_path(data: Path) -> None:
+    from oet_agents.dataset import load_manifest
+    from oet_agents.ihvin.train import dagger_scenes
+
+    spec = GenerationSpec.from_dict(load_manifest(data)["generator"])
+    torch.manual_seed(0)
+    model = IHVINGAT(IHVINGATConfig(grid_shape=(16, 16), **SMALL))
+    runs = [dagger_scenes(model, spec, 0, 0, 1, "ecbs", time_limit_s=0.5, max_steps=6,
+                          decode=d) for d in ("sample", "sample", "argmax")]  # fmt: skip
+    sampled, again, greedy = ([s.unpacked().positions for s in run] for run in runs)
+    assert len(sampled) == len(again) and all(
+        np.array_equal(a, b) for a, b in zip(sampled, again, strict=True)
+    )  # seeded by the case
+    assert any(  # the first state is shared; the draws take the beads elsewhere
+        a.shape != b.shape or not np.array_equal(a, b)
+        for a, b in zip(sampled[1:], greedy[1:], strict=False)
+    )
+    with pytest.raises(TrainError, match="rollout_decode 'beam'"):
+        TrainConfig(data=str(data), out="x", rollout_decode="beam")

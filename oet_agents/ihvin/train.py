@@ -73,6 +73,8 @@ __all__ = [
 
 LR_SCHEDULES = ("constant", "cosine")
 TARGETS = ("expert", "safe-ties")
+#: The decodings the validation and DAgger rollouts may use (:class:`IHVINGATPolicy`'s).
+ROLLOUT_DECODES = ("argmax", "sample")
 IGNORE = -100  # label of padding beads (ignored by the cross-entropy)
 _DAGGER_STREAM = 3  # SeedSequence([seed, 3, round, i]): never a data set split (0, 1, 2)
 
@@ -134,6 +136,9 @@ class TrainConfig:
             drawn independently from their predicted distributions, bring them inside r_s;
             0: none). Unlike ``unsafe_weight`` it does not assume that the other bead makes
             its expert move; the argmax policy's beads all follow the model.
+        rollout_decode: The raw policy that the validation and DAgger rollouts run:
+            ``"argmax"`` or ``"sample"`` (each bead draws its move from its masked softmax,
+            seeded by the case; the policy the conflict loss's expectation is about).
         progress: Show tqdm progress bars.
     """
 
@@ -161,6 +166,7 @@ class TrainConfig:
     unsafe_weight: float = 0.0
     mask_logits: bool = False
     conflict_weight: float = 0.0
+    rollout_decode: str = "argmax"
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -178,6 +184,9 @@ class TrainConfig:
             raise TrainError(
                 f"conflict_weight {self.conflict_weight!r}: expected a finite number >= 0"
             )
+        if self.rollout_decode not in ROLLOUT_DECODES:
+            raise TrainError(f"rollout_decode {self.rollout_decode!r}: expected one of "
+                             f"{', '.join(ROLLOUT_DECODES)}")  # fmt: skip
         if not (0 <= self.lr_min <= self.lr):
             raise TrainError(f"lr_min {self.lr_min!r}: expected 0 <= lr_min <= lr ({self.lr})")
 
@@ -579,15 +588,18 @@ def _case(spec: Any, seq: np.random.SeedSequence) -> tuple[dict[str, Any], int]:
     return config, _reset_seed(seq)
 
 
-def validation_success(model: IHVINGAT, spec: Any, n_cases: int) -> float:
-    """Fraction of the first ``n_cases`` validation cases the greedy policy solves."""
+def validation_success(model: IHVINGAT, spec: Any, n_cases: int, decode: str = "argmax") -> float:
+    """Fraction of the first ``n_cases`` validation cases the raw policy solves.
+
+    ``decode``: ``"argmax"`` (greedy) or ``"sample"`` (seeded by each case).
+    """
     import oet_gym
     from oet_agents import run_episode
     from oet_agents.dataset_generate import case_seed
 
     if n_cases <= 0:
         return math.nan
-    policy = IHVINGATPolicy(model)
+    policy = IHVINGATPolicy(model, decode=decode)
     wins = 0
     for i in range(n_cases):
         config, reset_seed = _case(spec, case_seed(spec.seed, "val", i))
@@ -616,16 +628,17 @@ def step_scene(
 
 def dagger_scenes(model: IHVINGAT, spec: Any, seed: int, rnd: int, n_cases: int,
                   expert_name: str, time_limit_s: float | None = None,
-                  max_steps: int | None = None) -> list[Scene]:  # fmt: skip
-    """Roll the greedy policy out and relabel every visited step with the expert.
+                  max_steps: int | None = None, decode: str = "argmax") -> list[Scene]:  # fmt: skip
+    """Roll the raw policy out and relabel every visited step with the expert.
 
     ``time_limit_s`` is the expert's limit per step (None: the data set's), ``max_steps``
-    cuts each rollout short (None: the task's step limit).
+    cuts each rollout short (None: the task's step limit), ``decode`` is the policy's
+    (``"argmax"`` or ``"sample"``, seeded by each case).
     """
     import oet_gym
     from oet_agents import make_policy, run_episode
 
-    policy = IHVINGATPolicy(model)
+    policy = IHVINGATPolicy(model, decode=decode)
     limit = spec.time_limit_s if time_limit_s is None else time_limit_s
     expert = make_policy(expert_name, time_limit_s=limit)
     scenes: list[Scene] = []
@@ -775,7 +788,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
             bar.set_postfix(loss=f"{total / count:.4f}")
 
         # Validation: rollout success, then the loss on the validation split.
-        sr = validation_success(model, spec, config.val_cases)
+        sr = validation_success(model, spec, config.val_cases, config.rollout_decode)
         val = validation_metrics(model, val_scenes, config.batch_size, *objective)
         val_loss, val_accuracy = val["loss"], val["accuracy"]
         record = {
@@ -797,7 +810,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
         if epoch < config.dagger_rounds:
             new = dagger_scenes(model, spec, config.seed, epoch, config.dagger_cases,
                                 config.expert, config.dagger_time_limit_s,
-                                config.dagger_max_steps)  # fmt: skip
+                                config.dagger_max_steps, config.rollout_decode)  # fmt: skip
             buffer.extend(new)
             record["dagger_scenes"] = len(new)
         history.append(record)
