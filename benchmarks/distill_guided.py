@@ -13,6 +13,7 @@ seeds (20000 on) at 13, 19 and 25 beads:
     python benchmarks/distill_guided.py --conflict-weight 50 --rounds 5 --steps 400 \
         --out runs/distill50
     python benchmarks/distill_guided.py --eval-only runs/ihvin18g/best.pt   # rollouts only
+    python benchmarks/distill_guided.py --eval-only --decode sample   # the sampled policy
 
 It is a probe, not a training command: nothing it writes ships (``oet train`` trains the
 shipped model, docs/ihvin_gat.md).
@@ -75,14 +76,19 @@ def rollout(job: tuple[str | None, str, int, int, int | None]) -> tuple[list[Any
     return scenes, bool(metrics.success)
 
 
-def raw_rows(path: str | None, episodes: int, beads: list[int]) -> list[str]:
-    """The argmax policy's SR and losses on the validation seeds, one line per bead count."""
+def raw_rows(
+    path: str | None, episodes: int, beads: list[int], options: dict[str, Any] | None = None
+) -> list[str]:
+    """The raw policy's SR and losses on the validation seeds, one line per bead count.
+
+    ``options`` are the policy's (default: the argmax decoding).
+    """
     from oet_agents.evaluation import evaluate
 
     lines = []
     for n in beads:
         result = evaluate(
-            ("ihvin-gat", {} if path is None else {"path": path}),
+            ("ihvin-gat", {**(options or {}), **({} if path is None else {"path": path})}),
             {"bead_counts": split_counts(n), "backend": "kinematic"},
             seeds=range(20_000, 20_000 + episodes),
             workers=2,
@@ -119,9 +125,16 @@ def main() -> None:
     parser.add_argument("--eval-only", nargs="*", metavar="PT", default=None,
                         help="only roll out the argmax policies of the shipped model and "
                         "these checkpoints")  # fmt: skip
+    parser.add_argument("--decode", choices=["argmax", "sample"], default="argmax",
+                        help="the raw decoding of the rollouts after training")  # fmt: skip
+    parser.add_argument("--temperature", type=float, default=1.0,
+                        help="with --decode sample: the softmax temperature")  # fmt: skip
     args = parser.parse_args()
+    options = {"decode": args.decode}
+    if args.decode == "sample":
+        options["temperature"] = args.temperature
     if args.eval_only is not None:
-        evaluate_models(args.eval_only, args.eval_episodes)
+        evaluate_models(args.eval_only, args.eval_episodes, options)
         return
 
     from oet_agents.ihvin.model import IHVINGAT
@@ -173,15 +186,16 @@ def main() -> None:
                 f"{time.perf_counter() - t0:.0f} s",
                 flush=True,
             )
-    evaluate_models(saved[-1:], args.eval_episodes)
+    evaluate_models(saved[-1:], args.eval_episodes, options)
 
 
-def evaluate_models(paths: list[str], episodes: int) -> None:
+def evaluate_models(paths: list[str], episodes: int, options: dict[str, Any]) -> None:
     """Print :func:`raw_rows` for the shipped model and each of ``paths``."""
-    print(f"argmax policy, kinematic backend, validation seeds 20000..{20_000 + episodes - 1}:")
+    print(f"raw policy {options}, kinematic backend, validation seeds "
+          f"20000..{20_000 + episodes - 1}:")  # fmt: skip
     for label, path in [("shipped", None), *((p, p) for p in paths)]:
         print(label)
-        for line in raw_rows(path, episodes, [13, 19, 25]):
+        for line in raw_rows(path, episodes, [13, 19, 25], options):
             print(line, flush=True)
 
 

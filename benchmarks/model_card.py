@@ -10,8 +10,9 @@ counts (from its manifest), both commands, the training wall time, the training 
 and per-epoch history (from ``last.pt``), the selected epoch, the machine, and, with
 ``--table2``, the rows of ``benchmarks/table2.py --json``; with ``--init-card``, the
 training sections of the model the run started from (``oet train --init``) as earlier
-stages. The checkpoint is ``--run/best.pt``, loaded and saved again through
-:class:`IHVINGAT` (so it is checked).
+stages. The checkpoint is ``--run/best.pt`` (or with ``--checkpoint last`` the last
+epoch's weights from ``last.pt``), loaded and saved again through :class:`IHVINGAT` (so it
+is checked).
 """
 
 from __future__ import annotations
@@ -46,6 +47,13 @@ def main() -> None:
         help="the card of the model this run started from (--init): its training section "
         "is kept as the first stage",
     )
+    p.add_argument(
+        "--checkpoint",
+        choices=("best", "last"),
+        default="best",
+        help="best: --run/best.pt (the best validation epoch, default); last: the weights "
+        "of the last epoch in --run/last.pt",
+    )
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args()
 
@@ -58,6 +66,10 @@ def main() -> None:
         d["steps"] += shard["steps"]
         d["samples"] += shard["samples"]
     model = IHVINGAT.load(args.run / "best.pt")
+    selected = {k: v for k, v in (state["best"] or {}).items() if not k.startswith("key")}
+    if args.checkpoint == "last":
+        model.load_state_dict(state["model"])
+        selected = dict(state["history"][-1])
     args.out.parent.mkdir(parents=True, exist_ok=True)
     model.save(args.out)
     card = {
@@ -78,7 +90,8 @@ def main() -> None:
             "epochs_run": state["epoch"],
             "wall_s": args.wall_s,
             "history": state["history"],
-            "selected": {k: v for k, v in (state["best"] or {}).items() if not k.startswith("key")},
+            "selected": selected,
+            "checkpoint": args.checkpoint,
         },
         "machine": machine_info(),
         "evaluation": None,
