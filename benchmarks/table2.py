@@ -11,10 +11,14 @@ safety check"), the same logits with the safe decoding and stall rule of
 argmax is printed), the guided safe decoding (``make_policy("ihvin-gat-guided")``: the
 logits plus a static shortest-path prior with yielding, no expert), and the policy behind
 the Algorithm 1 shield (unsafe actions replaced by the expert's; the share of replaced
-actions is printed). Each mode is a row of :data:`MODES`.
+actions is printed). A fifth row, "sampled", is the raw policy made stochastic (every bead
+draws its move from its masked softmax, ``decode="sample"``) with the second shipped
+checkpoint (``--sampled-model``, default ``make_policy("ihvin-gat-sampled")``'s: trained
+with the joint-conflict loss for that decoding). Each mode is a row of :data:`MODES`.
 
     python benchmarks/table2.py [--model PATH] [--episodes 20] [--beads 13,15,...,25]
         [--backend physics] [--workers 2] [--no-raw] [--no-safe] [--no-guided] [--no-shield]
+        [--no-sampled] [--sampled-model PATH]
         [--guided-options JSON]
         [--json out.json] [--plot docs/img/table2.png] [--models LABEL=PATH ...]
 
@@ -44,7 +48,7 @@ import numpy as np
 from _common import machine_info, metric_row, split_counts
 
 from oet_agents import evaluate
-from oet_agents.ihvin.policy import GUIDED, shipped_checkpoint
+from oet_agents.ihvin.policy import GUIDED, SHIPPED_SAMPLED, shipped_checkpoint
 
 PAPER = {  # Table II of the paper: AR, SR, PI in %
     13: (97.2, 94.7, 1.08),
@@ -72,6 +76,7 @@ MODES: dict[str, dict[str, Any]] = {
     "safe": {"decode": "safe"},
     "guided": {"decode": "safe", **GUIDED},
     "shield": {"decode": "argmax", "shield": True},
+    "sampled": {"decode": "sample"},
 }
 
 
@@ -238,7 +243,7 @@ def plot(rows: list[dict], path: Path) -> None:
                                      "safe" if r.get("decode") == "safe" else "raw"))  # fmt: skip
 
     names = {"raw": "", "safe": " safe decoding", "guided": " guided decoding",
-             "shield": " + shield"}  # fmt: skip
+             "shield": " + shield", "sampled": " sampled (conflict-trained)"}  # fmt: skip
     keys = sorted({(r["model"], mode_of(r)) for r in rows})
     for metric, ax, scale in zip(("AR", "SR", "PI"), axes, (100, 100, 100), strict=True):
         beads = sorted(PAPER)
@@ -276,6 +281,10 @@ def main() -> None:
         "--no-guided", action="store_true", help="skip the guided safe-decoding rows"
     )
     parser.add_argument("--no-shield", action="store_true", help="skip the shielded rows")
+    parser.add_argument("--no-sampled", action="store_true", help="skip the sampled rows")
+    parser.add_argument("--sampled-model", default=None,
+                        help="checkpoint of the sampled rows (default: the shipped "
+                        "conflict-trained one, ihvin-gat-18-sampled.pt)")  # fmt: skip
     parser.add_argument(
         "--guided-options",
         type=json.loads,
@@ -300,16 +309,21 @@ def main() -> None:
         f"{args.seed0 + args.episodes - 1}, expert {args.expert}, workers {args.workers}, "
         f"guided options {MODES['guided']}"
     )
+    sampled = None if args.no_sampled else (
+        args.sampled_model or str(shipped_checkpoint(SHIPPED_SAMPLED)))  # fmt: skip
+    if sampled is not None:
+        print(f"sampled rows: model {sampled}")
     print(
         f"{'model':22s} {'beads':>5s} {'mode':>6s} {'AR %':>6s} {'SR %':>6s} {'PI %':>6s} "
         f"{'esc.':>4s} {'coll.':>5s} {'expert SR':>9s} {'repl. %':>7s} {'dec. ms':>7s} "
         f"{'paper AR/SR/PI':>16s} {'wall s':>7s} {'PI quartiles %':>16s}"
     )
     skip = {"raw": args.no_raw, "safe": args.no_safe, "guided": args.no_guided,
-            "shield": args.no_shield}  # fmt: skip
+            "shield": args.no_shield, "sampled": args.no_sampled}  # fmt: skip
     cells = []
     for n in beads:
-        cells += [("ihvin-gat", path, n, mode) for mode in MODES if not skip[mode]]
+        cells += [("ihvin-gat", sampled if mode == "sampled" else path, n, mode)
+                  for mode in MODES if not skip[mode]]  # fmt: skip
         for spec in args.models:
             label, _, p = spec.partition("=")
             cells.append((label, p, n, "raw"))
@@ -319,11 +333,12 @@ def main() -> None:
         rows.append(row)
         paper = "/".join(f"{v:g}" for v in PAPER[n]) if n in PAPER else "–"
         rate = row["shield_rate"]
+        replaced = _pct(rate) if mode not in ("raw", "sampled") else "–"
         print(
             f"{label:22s} {n:5d} {mode:>6s} {_pct(row['AR']):>6s} "
             f"{_pct(row['SR']):>6s} {_pct(row['PI']):>6s} {row['escapes']:4d} "
             f"{row['collisions']:5d} {_pct(row['expert_SR']):>9s} "
-            f"{_pct(rate) if mode != 'raw' else '–':>7s} {row['decision_median_ms']:7.1f} "
+            f"{replaced:>7s} {row['decision_median_ms']:7.1f} "
             f"{paper:>16s} {row['wall_s']:7.0f} {_quartiles(row['PI_quartiles']):>16s}",
             flush=True,
         )

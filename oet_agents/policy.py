@@ -93,9 +93,10 @@ class BasePolicy(ABC):
 _REGISTRY: dict[str, Callable[..., Policy]] = {}
 #: RL baselines of ``oet train-rl`` (``oet_agents.rl``), loaded with ``path=``.
 _RL_NAMES = ("ppo", "maskable-ppo", "dqn")
-#: The shipped IHVIN-GAT model: raw (argmax), with the safe decoding (alone, or guided by
-#: the static shortest paths), behind the shield.
-_IHVIN_NAMES = ("ihvin-gat", "ihvin-gat-safe", "ihvin-gat-guided", "ihvin-gat-shielded")
+#: The shipped IHVIN-GAT models: raw (argmax), with the safe decoding (alone, or guided by
+#: the static shortest paths), behind the shield; the conflict-trained one sampled.
+_IHVIN_NAMES = ("ihvin-gat", "ihvin-gat-safe", "ihvin-gat-guided", "ihvin-gat-shielded",
+                "ihvin-gat-sampled")  # fmt: skip
 
 
 def _is_rl_export(path: str) -> bool:
@@ -122,7 +123,10 @@ def make_policy(name_or_path: str, **kwargs: Any) -> Policy:
     ``make_policy("ihvin-gat", decode="safe")`` (conflict-free decoding without an
     expert), ``"ihvin-gat-guided"`` the same with the shortest-path prior and yielding
     (``decode="safe", **GUIDED``, :data:`oet_agents.ihvin.policy.GUIDED`),
-    ``"ihvin-gat-shielded"`` ``make_policy("ihvin-gat", shield=True)``.
+    ``"ihvin-gat-shielded"`` ``make_policy("ihvin-gat", shield=True)``, and
+    ``"ihvin-gat-sampled"`` the second shipped checkpoint
+    (:data:`oet_agents.ihvin.policy.SHIPPED_SAMPLED`) with ``decode="sample"``: the raw
+    policy with the fewest losses.
 
     Raises:
         ValueError: for an unknown name (the message lists the known ones), or a checkpoint
@@ -155,6 +159,10 @@ def make_policy(name_or_path: str, **kwargs: Any) -> Policy:
             from oet_agents.ihvin.policy import GUIDED
 
             kwargs = {"decode": "safe", **GUIDED, **kwargs}
+        elif name_or_path == "ihvin-gat-sampled":
+            from oet_agents.ihvin.policy import SHIPPED_SAMPLED, shipped_checkpoint
+
+            kwargs = {"decode": "sample", "path": shipped_checkpoint(SHIPPED_SAMPLED), **kwargs}
         return make_ihvin_gat(**kwargs)  # type: ignore[no-any-return]
     try:
         factory = _REGISTRY[name_or_path]
