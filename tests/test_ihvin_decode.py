@@ -478,6 +478,27 @@ def test_ihvin_gat_safe_by_name():
         make_policy("ihvin-gat-sfe")  # the message lists the known names
 
 
+def test_the_sampled_checkpoint_ships_with_its_card_and_replays_a_seed():
+    import hashlib
+
+    from oet_agents import make_policy
+    from oet_agents.ihvin.policy import SHIPPED_SAMPLED, shipped_checkpoint, shipped_model_card
+
+    sampled = make_policy("ihvin-gat-sampled")
+    assert isinstance(sampled, IHVINGATPolicy) and sampled.decode == "sample"
+    assert sampled.model.config == make_policy("ihvin-gat").model.config
+    card = shipped_model_card(SHIPPED_SAMPLED)
+    digest = hashlib.sha256(shipped_checkpoint(SHIPPED_SAMPLED).read_bytes()).hexdigest()
+    assert card["sha256"] == digest and card["checkpoint"] == SHIPPED_SAMPLED
+    trained = card["training"]["config"]
+    assert trained["conflict_weight"] > 0 and trained["rollout_decode"] == "sample"
+    env = oet_gym.parallel_env(bead_counts=(3, 3, 3), backend="kinematic", max_steps=40)
+    runs = [run_episode(env, sampled, seed=s) for s in (5, 5, 6)]
+    keys = [(m.steps, m.arrived, m.sum_of_costs, m.escapes) for m in runs]
+    assert keys[0] == keys[1] and keys[0] != keys[2]  # seeded per episode
+    assert make_policy("ihvin-gat-sampled", temperature=0.5).temperature == 0.5
+
+
 def _wall_with_a_gap(bead_counts, starts_goals):
     """A wall in column 6 with one gap at row 8; bead k starts and ends as given, in order.
 
