@@ -415,6 +415,17 @@ def test_init_starts_from_a_saved_model_and_rejects_another_architecture(
     other = dict(SMALL, node_dim=SMALL["node_dim"] * 2)
     with pytest.raises(TrainError, match="node_dim"):
         train(_config(data, tmp_path / "e", model=other, init=str(tmp_path / "a" / "best.pt")))
+    # More value-iteration steps change no weight: the init's weights, the new config.
+    longer = dict(SMALL, vi_iterations=[2, 2, 7])
+    more = train(_config(data, tmp_path / "f", epochs=1, val_cases=0, max_scenes=1, model=longer,
+                         init=str(tmp_path / "a" / "best.pt"), lr=1e-12))  # fmt: skip
+    assert more.model.config.vi_iterations == (2, 2, 7) != first.model.config.vi_iterations
+    sm = more.model.state_dict()
+    assert all(torch.allclose(sa[k], sm[k], atol=1e-6) for k in sa)
+    both = dict(longer, node_dim=SMALL["node_dim"] * 2)
+    with pytest.raises(TrainError, match="node_dim") as err:
+        train(_config(data, tmp_path / "g", model=both, init=str(tmp_path / "a" / "best.pt")))
+    assert "vi_iterations" not in str(err.value)
 
 
 def test_dagger_rollouts_stop_at_dagger_max_steps(data: Path) -> None:

@@ -59,6 +59,7 @@ from oet_gym.actions import (
 from oet_gym.safe_distance import min_distance_during_moves
 
 __all__ = [
+    "INIT_FREE_FIELDS",
     "Scene",
     "TrainConfig",
     "TrainError",
@@ -117,7 +118,9 @@ class TrainConfig:
         init: Start from the weights of this :meth:`IHVINGAT.save` file (``best.pt`` of an
             earlier run, or a shipped checkpoint) instead of a fresh initialisation; its
             architecture must match ``model`` and the data set (the error names the field
-            that differs). Fine-tuning and continuing a stopped run with a new schedule.
+            that differs), except in :data:`INIT_FREE_FIELDS`, which change no weight: a
+            model trained with 8 fine value-iteration steps can be fine-tuned with 16.
+            Fine-tuning and continuing a stopped run with a new schedule.
         lr_schedule: ``"constant"`` (``lr`` throughout) or ``"cosine"`` (``lr`` decays along
             a half cosine to ``lr_min`` over the ``epochs`` epochs, updated every batch).
         lr_min: The final learning rate of the cosine schedule.
@@ -691,6 +694,32 @@ def learning_rate(config: TrainConfig, progress: float) -> float:
 
 
 # ---------------------------------------------------------------------- the loop
+
+#: Config fields a ``TrainConfig.init`` checkpoint may differ in from ``model``: they
+#: change no weight's shape (the value iteration's transition and reward weights are
+#: shared by all its steps, so a level may run more or fewer of them).
+INIT_FREE_FIELDS = ("vi_iterations",)
+
+
+def _init_model(path: str, config: IHVINGATConfig) -> IHVINGAT:
+    """A model of ``config`` with the weights of checkpoint ``path`` (``TrainConfig.init``)."""
+    try:
+        saved = IHVINGAT.load(path)
+    except (OSError, ValueError) as err:
+        raise TrainError(f"--init {path}: {err}") from err
+    a, b = saved.config.to_dict(), config.to_dict()
+    differ = [k for k in a if a[k] != b[k]]
+    if not differ:
+        return saved
+    fixed = [k for k in differ if k not in INIT_FREE_FIELDS]
+    if fixed:
+        diffs = "; ".join(f"{k}: checkpoint {a[k]!r}, expected {b[k]!r}" for k in fixed)
+        raise TrainError(f"--init {path}: checkpoint config differs from the expected: {diffs}")
+    model = IHVINGAT(config)
+    model.load_state_dict(saved.state_dict())
+    return model
+
+
 def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
     """Train (or, with ``resume``, continue from ``out/last.pt``) and return the model.
 
@@ -724,10 +753,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
     torch.manual_seed(config.seed)
     model = IHVINGAT(IHVINGATConfig(**model_kwargs))
     if config.init is not None:
-        try:
-            model = IHVINGAT.load(config.init, config=model.config)
-        except (OSError, ValueError) as err:
-            raise TrainError(f"--init {config.init}: {err}") from err
+        model = _init_model(config.init, model.config)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     history: list[dict[str, Any]] = []
     best: dict[str, Any] | None = None
