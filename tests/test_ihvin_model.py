@@ -391,9 +391,14 @@ def test_the_same_weights_reuse_their_compiled_graphs_and_new_weights_do_not():
     assert again._inference is not first._inference
 
 
-@pytest.mark.parametrize("variant", ["ihvin-gat", "vin"])
-def test_folded_hvin_is_the_same_function(variant):
-    model = make_model(variant, seed=6)
+@pytest.mark.parametrize(
+    ("variant", "iterations"),
+    [("ihvin-gat", (3, 3, 3)), ("vin", (3, 3, 3)), ("ihvin-gat", (1, 2, 6)), ("hvin", (6, 2, 1))],
+)
+def test_folded_hvin_is_the_same_function(variant, iterations):
+    # Unequal counts per level: each level must run its own (a coarse level's count run at
+    # the finest level once went unnoticed with equal counts everywhere).
+    model = make_model(variant, seed=6, vi_iterations=iterations)
     with torch.no_grad():  # a non-zero reward bias, so the folded bias is exercised
         for level in model.hvin.levels:
             level.reward_hidden.bias.uniform_(-1.0, 1.0)
@@ -404,9 +409,10 @@ def test_folded_hvin_is_the_same_function(variant):
     assert not any(p.requires_grad for p in folded.parameters())
 
 
+@pytest.mark.parametrize("iterations", [(3, 3, 3), (1, 2, 6), (6, 1, 2)])
 @pytest.mark.parametrize("radius", [0, 1, 5, 15, 16, 40])
-def test_folded_hvin_window_is_the_centre_of_the_full_map(radius):
-    model = make_model("ihvin-gat", seed=7)
+def test_folded_hvin_window_is_the_centre_of_the_full_map(radius, iterations):
+    model = make_model("ihvin-gat", seed=7, vi_iterations=iterations)
     maps = scene(1, 6, seed=4)["maps"][0]
     h, w = maps.shape[-2:]
     windowed = FoldedHVIN(model.hvin, radius=radius).eval()

@@ -191,6 +191,7 @@ class FoldedHVIN(nn.Module):
         """
         plan: list[list[tuple[int, int, int, int]]] = []
         need: tuple[int, int, int, int] | None = None
+        fine_to_coarse = self.iterations[::-1]  # self.iterations runs coarse to fine
         for level, (h, w) in enumerate(shapes):
             full = (0, h, 0, w)
             if self.radius is None:
@@ -202,7 +203,7 @@ class FoldedHVIN(nn.Module):
                 assert need is not None
                 out = (need[0] // 2, (need[1] + 1) // 2, need[2] // 2, (need[3] + 1) // 2)
             wins = [out]
-            for _ in range(self.iterations[level] + 1):
+            for _ in range(fine_to_coarse[level] + 1):
                 r0, r1, c0, c1 = wins[-1]
                 wins.append(_clip((r0 - 1, r1 + 1, c0 - 1, c1 + 1), h, w))
             wins.reverse()  # [maps, W_0, W_1, ..., W_K]
