@@ -425,6 +425,24 @@ def test_folded_hvin_window_is_the_centre_of_the_full_map(radius, iterations):
     torch.testing.assert_close(out, full[:, :, rows, cols], rtol=1e-5, atol=1e-5)
 
 
+def test_compiled_graphs_that_differ_from_the_eager_branches_are_not_used(monkeypatch):
+    import oet_agents.ihvin.model as ihvin_model
+
+    plain = ihvin_model.FoldedHVIN.forward
+
+    def off_by_one(self, maps):  # a rewrite that is no longer the same function
+        return plain(self, maps) + 1.0
+
+    monkeypatch.setattr(ihvin_model.FoldedHVIN, "forward", off_by_one)
+    model = make_model(seed=11, reward_hidden=9)  # a config no other test compiles
+    with pytest.warns(RuntimeWarning, match="HVIN branch differs"):
+        assert model.compile_for_inference() is False
+    assert model._inference is None
+    inp = scene(1, 4, seed=5)
+    with torch.no_grad():
+        torch.testing.assert_close(model(**inp), make_model(seed=11, reward_hidden=9)(**inp))
+
+
 @pytest.mark.parametrize("radius", [-1, 1.5, "1"])
 def test_folded_hvin_rejects_a_bad_radius(radius):
     with pytest.raises(ValueError, match="radius"):

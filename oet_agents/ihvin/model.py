@@ -544,11 +544,41 @@ class IHVINGAT(nn.Module):
         except (RuntimeError, AttributeError, torch.jit.Error):  # no TorchScript here
             self._inference = None
             return False
+        with torch.no_grad():
+            mismatch = self._check_compiled(frozen[0], frozen[1], radius)
+        if mismatch:
+            warnings.warn(
+                f"IHVINGAT.compile_for_inference: the compiled {mismatch}; the model stays eager",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+            self._inference = None
+            return False
         self._inference = (frozen[0], frozen[1])
         _COMPILED[key] = self._inference
         while len(_COMPILED) > COMPILED_CACHE_SIZE:
             _COMPILED.popitem(last=False)
         return True
+
+    def _check_compiled(self, hvin: Any, resnet: Any, radius: int) -> str:
+        """What differs between the compiled branches and the eager ones on a probe.
+
+        Empty when they agree (to 1e-4 of the output's scale) on random binary maps: the
+        compiled graphs are a rewrite (:class:`FoldedHVIN`) that must stay the same function.
+        """
+        h, w = self.config.grid_shape
+        gen = torch.Generator().manual_seed(0)
+        probe = (torch.rand(2, 3, h, w, generator=gen) > 0.7).float().to(self.pair_index.device)
+        rows = slice(max(h // 2 - radius, 0), h // 2 + radius + 1)
+        cols = slice(max(w // 2 - radius, 0), w // 2 + radius + 1)
+        pairs = [("HVIN branch", hvin(probe), self.hvin(probe)[:, :, rows, cols])]
+        if resnet is not None and self.resnet is not None:
+            pairs.append(("ResNet branch", resnet(probe), self.resnet(probe)))
+        for name, fast, ref in pairs:
+            err = float((fast - ref).abs().max())
+            if not err <= 1e-4 * (1.0 + float(ref.abs().max())):
+                return f"{name} differs from the eager one by up to {err:.3g}"
+        return ""
 
     def _weights_key(self, example_beads: int) -> tuple[str, str, int, str]:
         """What the frozen graphs depend on: config, weights (a digest), example, device."""
