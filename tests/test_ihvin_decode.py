@@ -465,6 +465,23 @@ def test_safe_decoding_with_the_shipped_model_loses_no_bead_and_is_reproducible(
     assert runs[2] != runs[0]  # the path prior changed the moves
 
 
+def test_the_path_prior_on_its_own_thread_gives_the_same_moves():
+    env = oet_gym.parallel_env(bead_counts=(4, 4, 5), backend="kinematic", max_steps=60)
+    threaded = make_ihvin_gat(decode="safe", **GUIDED)
+    inline = make_ihvin_gat(decode="safe", prior_thread=False, **GUIDED)
+    assert threaded.prior_thread and not inline.prior_thread
+    inline.reset(seed=10_004)
+    steps = []
+
+    def check(observations: dict, infos: dict, actions: dict[str, int]) -> None:
+        assert inline.act(observations, infos) == actions
+        steps.append(actions)
+
+    run_episode(env, threaded, seed=10_004, on_decision=check)
+    env.close()
+    assert len(steps) > 10
+
+
 def test_ihvin_gat_safe_by_name():
     from oet_agents import make_policy
 

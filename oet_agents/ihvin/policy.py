@@ -13,10 +13,12 @@ STOP.
 
 from __future__ import annotations
 
+import functools
 import inspect
 import json
 import os
 from collections.abc import Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -113,6 +115,7 @@ class IHVINGATPolicy:
         give_way: int = 0,
         arrival_cost: float = 0.0,
         temperature: float = 1.0,
+        prior_thread: bool = True,
     ) -> None:
         """Wrap ``model`` (put in eval mode; it is not copied).
 
@@ -178,6 +181,10 @@ class IHVINGATPolicy:
                 does not wait for them any longer; 0: not counted.
             temperature: With ``decode="sample"``: the softmax temperature (1: the model's
                 own distribution; towards 0: the argmax).
+            prior_thread: With ``path_prior``: compute the path prior on a second thread
+                while the model runs (it needs only the action mask; the same actions
+                either way, and on two cores the step's decision is shorter); False: after
+                the model, on the calling thread.
 
         Raises:
             ValueError: for an unknown ``decode`` or ``order``, a negative margin, noise,
@@ -240,6 +247,7 @@ class IHVINGATPolicy:
         self.give_way = int(give_way)
         self.arrival_cost = float(arrival_cost)
         self.temperature = float(temperature)
+        self.prior_thread = bool(prior_thread)
         self.reset()
 
     @classmethod
@@ -278,6 +286,111 @@ class IHVINGATPolicy:
             out[k] = steps_without_progress(self._best, snapshot, a, dist)
         return np.where(out >= self.stall_patience, out, 0)
 
+    def _decode_safe(
+        self,
+        snapshot: Any,
+        active: list[AgentID],
+        logits: torch.Tensor,
+        raw: torch.Tensor,
+        prior_job: tuple[Future, np.ndarray, np.ndarray] | None,
+    ) -> dict[AgentID, int]:
+        """The ``decode="safe"`` joint move from the masked and the raw logits."""
+        from oet_agents.ihvin.decode import detour_scores, free_cells, safe_decode
+
+        scores = logits.numpy().astype(np.float64)
+        # moves into active beads' cells, which pushes may take (else unused)
+        unmasked = raw.numpy().astype(np.float64) if self.push_depth else scores
+        if prior_job is not None:
+            future, free, stalls = prior_job
+            prior = future.result()
+        else:
+            free = free_cells(snapshot, self._free)
+            stalls = self._stalled(snapshot, active)
+            prior = None
+        stalled = stalls > 0
+        if prior is not None:
+            masked = np.where(np.isfinite(scores), prior, -np.inf)
+            top = masked.max(axis=1, keepdims=True)
+            ok = np.isfinite(top[:, 0])
+            scores[ok] = scores[ok] + self.path_prior * (masked[ok] - top[ok])
+        if stalled.any() and self.stall_yield and prior is not None:
+            sub = prior[stalled].copy()  # the path prior with yielding, not the logits
+            if not self.push_depth:
+                sub[~np.isfinite(scores[stalled])] = -np.inf
+            if self.stall_noise > 0:
+                sub = sub + self.stall_noise * self._rng.gumbel(size=sub.shape)
+            scores[stalled] = sub
+        elif stalled.any():
+            gate = scores[stalled]
+            if self.push_depth:
+                gate = np.where(np.isfinite(gate), gate, unmasked[stalled])
+            scores[stalled] = detour_scores(
+                snapshot,
+                [a for a, s in zip(active, stalled, strict=True) if s],
+                gate,
+                free,
+                rng=self._rng,
+                noise=self.stall_noise,
+                graphs=self._graphs,
+            )
+        if self.give_way:
+            self._giving.apply(snapshot, active, stalled, scores, free, self._graphs)
+        push = None
+        if self.push_depth and stalled.any():
+            # the farthest from its goal first (it has the right of way, as in the
+            # yield rule), then the longest stalled, then the first row
+            rows = [snapshot.index(a) for a in active]
+            gap = np.abs(snapshot.cells[rows] - snapshot.goals[rows]).max(axis=1)
+            tie = np.linspace(1e-4, 0.0, len(active), endpoint=False)
+            push = np.where(stalled, 1.0 + gap + 1e-3 * np.minimum(stalls, 999) + tie, 0.0)
+        return safe_decode(
+            snapshot,
+            active,
+            scores,
+            free,
+            margin_um=self.margin_um,
+            order=self.order,
+            push=push,
+            push_depth=max(self.push_depth, 1),
+        )
+
+    def _start_prior(
+        self, snapshot: Any, active: list[AgentID], allowed: np.ndarray
+    ) -> tuple[Future, np.ndarray, np.ndarray] | None:
+        """With ``path_prior``: the path prior of the step, started (future, free, stalls).
+
+        :func:`~oet_agents.ihvin.decode.path_prior` reads only which moves the logits allow
+        (finite), so it starts from the action mask before the model runs: on a second
+        thread with ``prior_thread`` (the model's compiled branches release the GIL), or
+        already done. None without ``path_prior``.
+        """
+        if self.decode != "safe" or not self.path_prior > 0:
+            return None
+        from oet_agents.ihvin.decode import free_cells, path_prior
+
+        free = free_cells(snapshot, self._free)
+        stalls = self._stalled(snapshot, active)
+        # allowed moves as the masked logits mark them; with pushes, every move
+        gate = np.zeros(allowed.shape) if self.push_depth else np.where(allowed, 0.0, -np.inf)
+        job = functools.partial(
+            path_prior,
+            snapshot,
+            active,
+            gate,
+            free,
+            self.yield_cost,
+            horizon=self.yield_horizon,
+            margin_um=self.margin_um,
+            graphs=self._graphs,
+            # a stalled bead no longer waits for others before arriving
+            arrival_cost=np.where(stalls > 0, 0.0, self.arrival_cost),
+        )
+        if self.prior_thread:
+            return _prior_pool().submit(job), free, stalls
+        done: Future = Future()
+        done.set_result(job())
+        return done, free, stalls
+
     def stats(self) -> dict[str, float]:
         """The counters as a dict (``oet_agents.evaluate`` stores it per episode)."""
         total, replaced = self.actions_total, self.actions_replaced
@@ -309,7 +422,6 @@ class IHVINGATPolicy:
         if self.model.training:  # eval() walks every submodule, a cost on every step
             self.model.eval()
         inputs = inputs_from_env({a: observations[a] for a in active}, infos)
-        logits = raw = self.model(**inputs)[0]
         masks = np.stack(
             [
                 np.asarray(infos[a].get("action_mask", observations[a]["action_mask"]))
@@ -318,6 +430,13 @@ class IHVINGATPolicy:
         )
         allowed = torch.from_numpy(masks.astype(bool))
         allowed[:, 0] = True  # STOP is always allowed
+        prior_job = self._start_prior(snapshot, active, allowed.numpy())
+        try:
+            logits = raw = self.model(**inputs)[0]
+        except BaseException:
+            if prior_job is not None:  # the prior uses the caches: let it finish first
+                prior_job[0].exception()
+            raise
         logits = logits.masked_fill(~allowed, float("-inf"))
         greedy = dict(zip(active, logits.argmax(dim=-1).tolist(), strict=True))
         chosen = greedy
@@ -326,76 +445,22 @@ class IHVINGATPolicy:
             drawn = (logits.numpy().astype(np.float64) / self.temperature + noise).argmax(axis=1)
             chosen = dict(zip(active, drawn.tolist(), strict=True))
         elif self.decode == "safe":
-            from oet_agents.ihvin.decode import detour_scores, free_cells, path_prior, safe_decode
-
-            free = free_cells(snapshot, self._free)
-            scores = logits.numpy().astype(np.float64)
-            # moves into active beads' cells, which pushes may take (else unused)
-            unmasked = raw.numpy().astype(np.float64) if self.push_depth else scores
-            stalls = self._stalled(snapshot, active)
-            stalled = stalls > 0
-            prior = None
-            if self.path_prior > 0:
-                prior = path_prior(
-                    snapshot,
-                    active,
-                    unmasked,
-                    free,
-                    self.yield_cost,
-                    horizon=self.yield_horizon,
-                    margin_um=self.margin_um,
-                    graphs=self._graphs,
-                    # a stalled bead no longer waits for others before arriving
-                    arrival_cost=np.where(stalled, 0.0, self.arrival_cost),
-                )
-                masked = np.where(np.isfinite(scores), prior, -np.inf)
-                top = masked.max(axis=1, keepdims=True)
-                ok = np.isfinite(top[:, 0])
-                scores[ok] = scores[ok] + self.path_prior * (masked[ok] - top[ok])
-            if stalled.any() and self.stall_yield and prior is not None:
-                sub = prior[stalled].copy()  # the path prior with yielding, not the logits
-                if not self.push_depth:
-                    sub[~np.isfinite(scores[stalled])] = -np.inf
-                if self.stall_noise > 0:
-                    sub = sub + self.stall_noise * self._rng.gumbel(size=sub.shape)
-                scores[stalled] = sub
-            elif stalled.any():
-                gate = scores[stalled]
-                if self.push_depth:
-                    gate = np.where(np.isfinite(gate), gate, unmasked[stalled])
-                scores[stalled] = detour_scores(
-                    snapshot,
-                    [a for a, s in zip(active, stalled, strict=True) if s],
-                    gate,
-                    free,
-                    rng=self._rng,
-                    noise=self.stall_noise,
-                    graphs=self._graphs,
-                )
-            if self.give_way:
-                self._giving.apply(snapshot, active, stalled, scores, free, self._graphs)
-            push = None
-            if self.push_depth and stalled.any():
-                # the farthest from its goal first (it has the right of way, as in the
-                # yield rule), then the longest stalled, then the first row
-                rows = [snapshot.index(a) for a in active]
-                gap = np.abs(snapshot.cells[rows] - snapshot.goals[rows]).max(axis=1)
-                tie = np.linspace(1e-4, 0.0, len(active), endpoint=False)
-                push = np.where(stalled, 1.0 + gap + 1e-3 * np.minimum(stalls, 999) + tie, 0.0)
-            chosen = safe_decode(
-                snapshot,
-                active,
-                scores,
-                free,
-                margin_um=self.margin_um,
-                order=self.order,
-                push=push,
-                push_depth=max(self.push_depth, 1),
-            )
+            chosen = self._decode_safe(snapshot, active, logits, raw, prior_job)
         self.actions_total += len(active)
         self.actions_replaced += sum(chosen[a] != greedy[a] for a in active)
         actions.update({a: int(v) for a, v in chosen.items()})
         return actions
+
+
+_PRIOR_POOL: tuple[int, ThreadPoolExecutor] | None = None
+
+
+def _prior_pool() -> ThreadPoolExecutor:
+    """The thread that computes path priors (one per process: a forked child makes its own)."""
+    global _PRIOR_POOL
+    if _PRIOR_POOL is None or _PRIOR_POOL[0] != os.getpid():
+        _PRIOR_POOL = (os.getpid(), ThreadPoolExecutor(1, thread_name_prefix="ihvin-prior"))
+    return _PRIOR_POOL[1]
 
 
 class _GiveWay:
