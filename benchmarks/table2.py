@@ -174,7 +174,7 @@ def act_times(
     steps: int = 3,
     threads: int = 2,
     seed0: int = 10_000,
-    modes: tuple[str, ...] = ("raw", "safe", "guided"),
+    modes: tuple[str, ...] = ("raw", "safe", "guided", "guided-inline"),
 ) -> list[dict]:
     """``IHVINGATPolicy.act`` time (ms) on real task states with all ``n`` beads active.
 
@@ -182,9 +182,10 @@ def act_times(
     compiled forward pass, the action mask, the decoding), on the first ``steps`` steps of
     ``seeds`` episodes of the default task (kinematic backend, which only changes how the
     beads move between the timed calls) while no bead has arrived yet; three warm-up calls
-    first. One policy per mode (of :data:`MODES`, unshielded), called alternately on the
-    same states (so all see the same machine load); the env steps with the first one's
-    actions.
+    first. One policy per mode (of :data:`MODES`, unshielded; ``"guided-inline"`` is
+    ``"guided"`` with its path prior computed after the model on the calling thread,
+    ``prior_thread=False``), called alternately on the same states (so all see the same
+    machine load); the env steps with the first one's actions.
     """
     import torch
 
@@ -193,7 +194,8 @@ def act_times(
 
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
-    policies = [IHVINGATPolicy.load(path, **MODES[mode]) for mode in modes]
+    options = {**MODES, "guided-inline": {**MODES["guided"], "prior_thread": False}}
+    policies = [IHVINGATPolicy.load(path, **options[mode]) for mode in modes]
     env = oet_gym.parallel_env({"bead_counts": split_counts(n), "backend": "kinematic"})
     times: list[list[float]] = [[] for _ in modes]
     for k in range(seeds):
