@@ -324,7 +324,7 @@ def main() -> None:
             "shield": args.no_shield, "sampled": args.no_sampled}  # fmt: skip
     cells = []
     for n in beads:
-        cells += [("ihvin-gat", sampled if mode == "sampled" else path, n, mode)
+        cells += [("ihvin-gat", sampled if mode == "sampled" and sampled else path, n, mode)
                   for mode in MODES if not skip[mode]]  # fmt: skip
         for spec in args.models:
             label, _, p = spec.partition("=")
