@@ -37,11 +37,10 @@ def with_iterations(path: str, iterations: tuple[int, int, int], out_dir: Path) 
 
     from oet_agents.ihvin import IHVINGAT
 
-    model = IHVINGAT.load(path)
-    other = IHVINGAT(dataclasses.replace(model.config, vi_iterations=iterations))
-    other.load_state_dict(model.state_dict())  # the steps share their weights
+    config = dataclasses.replace(IHVINGAT.load(path).config, vi_iterations=iterations)
+    # the steps share their weights, so the checkpoint loads into the other config
     out = out_dir / "model.pt"
-    other.save(out)
+    IHVINGAT.load(path, config=config, free_fields=("vi_iterations",)).save(out)
     return str(out)
 
 

@@ -750,13 +750,18 @@ class IHVINGAT(nn.Module):
         path: str | os.PathLike[str],
         config: IHVINGATConfig | None = None,
         map_location: str | torch.device = "cpu",
+        free_fields: tuple[str, ...] = (),
     ) -> IHVINGAT:
         """Rebuild a model from :meth:`save`'s file (``torch.load(weights_only=True)``).
 
         Args:
             path: The checkpoint.
-            config: If given, the checkpoint's config must equal it.
+            config: If given, the checkpoint's config must equal it, except in
+                ``free_fields``, fields that change no weight's shape (``"vi_iterations"``:
+                the value-iteration steps share their weights); the model is then built
+                with ``config`` and the checkpoint's weights.
             map_location: Device for the tensors.
+            free_fields: See ``config``.
 
         Raises:
             CheckpointError: (a ``ValueError``) if the file is unreadable (truncated,
@@ -786,8 +791,12 @@ class IHVINGAT(nn.Module):
         except (KeyError, TypeError, ValueError) as err:
             raise CheckpointError(f"{path}: bad config in checkpoint: {err}") from err
         if config is not None and saved != config:
-            diffs = _config_diffs(saved, config)
-            raise CheckpointError(f"{path}: checkpoint config differs from the expected: {diffs}")
+            diffs = _config_diffs(saved, config, skip=free_fields)
+            if diffs:
+                raise CheckpointError(
+                    f"{path}: checkpoint config differs from the expected: {diffs}"
+                )
+            saved = config
         model = cls(saved)
         state = blob.get("state_dict")
         if not isinstance(state, dict):
@@ -797,9 +806,13 @@ class IHVINGAT(nn.Module):
         return model.to(map_location)
 
 
-def _config_diffs(saved: IHVINGATConfig, expected: IHVINGATConfig) -> str:
+def _config_diffs(
+    saved: IHVINGATConfig, expected: IHVINGATConfig, skip: tuple[str, ...] = ()
+) -> str:
     a, b = saved.to_dict(), expected.to_dict()
-    return "; ".join(f"{k}: checkpoint {a[k]!r}, expected {b[k]!r}" for k in a if a[k] != b[k])
+    return "; ".join(
+        f"{k}: checkpoint {a[k]!r}, expected {b[k]!r}" for k in a if a[k] != b[k] and k not in skip
+    )
 
 
 def _check_state(path: Path, expected: dict[str, Any], state: dict[str, Any]) -> None:

@@ -704,20 +704,9 @@ INIT_FREE_FIELDS = ("vi_iterations",)
 def _init_model(path: str, config: IHVINGATConfig) -> IHVINGAT:
     """A model of ``config`` with the weights of checkpoint ``path`` (``TrainConfig.init``)."""
     try:
-        saved = IHVINGAT.load(path)
+        return IHVINGAT.load(path, config=config, free_fields=INIT_FREE_FIELDS)
     except (OSError, ValueError) as err:
         raise TrainError(f"--init {path}: {err}") from err
-    a, b = saved.config.to_dict(), config.to_dict()
-    differ = [k for k in a if a[k] != b[k]]
-    if not differ:
-        return saved
-    fixed = [k for k in differ if k not in INIT_FREE_FIELDS]
-    if fixed:
-        diffs = "; ".join(f"{k}: checkpoint {a[k]!r}, expected {b[k]!r}" for k in fixed)
-        raise TrainError(f"--init {path}: checkpoint config differs from the expected: {diffs}")
-    model = IHVINGAT(config)
-    model.load_state_dict(saved.state_dict())
-    return model
 
 
 def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
