@@ -292,21 +292,16 @@ class IHVINGATPolicy:
         active: list[AgentID],
         logits: torch.Tensor,
         raw: torch.Tensor,
-        prior_job: tuple[Future, np.ndarray, np.ndarray] | None,
+        prepared: tuple[np.ndarray, np.ndarray, Future | None],
     ) -> dict[AgentID, int]:
         """The ``decode="safe"`` joint move from the masked and the raw logits."""
-        from oet_agents.ihvin.decode import detour_scores, free_cells, safe_decode
+        from oet_agents.ihvin.decode import detour_scores, safe_decode
 
         scores = logits.numpy().astype(np.float64)
         # moves into active beads' cells, which pushes may take (else unused)
         unmasked = raw.numpy().astype(np.float64) if self.push_depth else scores
-        if prior_job is not None:
-            future, free, stalls = prior_job
-            prior = future.result()
-        else:
-            free = free_cells(snapshot, self._free)
-            stalls = self._stalled(snapshot, active)
-            prior = None
+        free, stalls, pending = prepared
+        prior = None if pending is None else pending.result()
         stalled = stalls > 0
         if prior is not None:
             masked = np.where(np.isfinite(scores), prior, -np.inf)
@@ -354,22 +349,24 @@ class IHVINGATPolicy:
             push_depth=max(self.push_depth, 1),
         )
 
-    def _start_prior(
+    def _prepare_safe(
         self, snapshot: Any, active: list[AgentID], allowed: np.ndarray
-    ) -> tuple[Future, np.ndarray, np.ndarray] | None:
-        """With ``path_prior``: the path prior of the step, started (future, free, stalls).
+    ) -> tuple[np.ndarray, np.ndarray, Future | None] | None:
+        """With ``decode="safe"``: the step's free cells, stall counts and path prior.
 
         :func:`~oet_agents.ihvin.decode.path_prior` reads only which moves the logits allow
         (finite), so it starts from the action mask before the model runs: on a second
         thread with ``prior_thread`` (the model's compiled branches release the GIL), or
-        already done. None without ``path_prior``.
+        already done; None without ``path_prior``. None for the other decodings.
         """
-        if self.decode != "safe" or not self.path_prior > 0:
+        if self.decode != "safe":
             return None
         from oet_agents.ihvin.decode import free_cells, path_prior
 
         free = free_cells(snapshot, self._free)
         stalls = self._stalled(snapshot, active)
+        if not self.path_prior > 0:
+            return free, stalls, None
         # allowed moves as the masked logits mark them; with pushes, every move
         gate = np.zeros(allowed.shape) if self.push_depth else np.where(allowed, 0.0, -np.inf)
         job = functools.partial(
@@ -386,10 +383,10 @@ class IHVINGATPolicy:
             arrival_cost=np.where(stalls > 0, 0.0, self.arrival_cost),
         )
         if self.prior_thread:
-            return _prior_pool().submit(job), free, stalls
+            return free, stalls, _prior_pool().submit(job)
         done: Future = Future()
         done.set_result(job())
-        return done, free, stalls
+        return free, stalls, done
 
     def stats(self) -> dict[str, float]:
         """The counters as a dict (``oet_agents.evaluate`` stores it per episode)."""
@@ -430,12 +427,12 @@ class IHVINGATPolicy:
         )
         allowed = torch.from_numpy(masks.astype(bool))
         allowed[:, 0] = True  # STOP is always allowed
-        prior_job = self._start_prior(snapshot, active, allowed.numpy())
+        prepared = self._prepare_safe(snapshot, active, allowed.numpy())
         try:
             logits = raw = self.model(**inputs)[0]
         except BaseException:
-            if prior_job is not None:  # the prior uses the caches: let it finish first
-                prior_job[0].exception()
+            if prepared is not None and prepared[2] is not None:
+                prepared[2].exception()  # the prior uses the caches: let it finish first
             raise
         logits = logits.masked_fill(~allowed, float("-inf"))
         greedy = dict(zip(active, logits.argmax(dim=-1).tolist(), strict=True))
@@ -445,7 +442,8 @@ class IHVINGATPolicy:
             drawn = (logits.numpy().astype(np.float64) / self.temperature + noise).argmax(axis=1)
             chosen = dict(zip(active, drawn.tolist(), strict=True))
         elif self.decode == "safe":
-            chosen = self._decode_safe(snapshot, active, logits, raw, prior_job)
+            assert prepared is not None
+            chosen = self._decode_safe(snapshot, active, logits, raw, prepared)
         self.actions_total += len(active)
         self.actions_replaced += sum(chosen[a] != greedy[a] for a in active)
         actions.update({a: int(v) for a, v in chosen.items()})
