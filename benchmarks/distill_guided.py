@@ -129,12 +129,17 @@ def main() -> None:
                         help="the raw decoding of the rollouts after training")  # fmt: skip
     parser.add_argument("--temperature", type=float, default=1.0,
                         help="with --decode sample: the softmax temperature")  # fmt: skip
+    parser.add_argument("--eval-beads", default="13,19,25",
+                        help="bead counts of the rollouts, comma-separated")  # fmt: skip
+    parser.add_argument("--no-shipped", action="store_true",
+                        help="with --eval-only: not the shipped model")  # fmt: skip
     args = parser.parse_args()
+    beads = [int(b) for b in args.eval_beads.split(",")]
     options = {"decode": args.decode}
     if args.decode == "sample":
         options["temperature"] = args.temperature
     if args.eval_only is not None:
-        evaluate_models(args.eval_only, args.eval_episodes, options)
+        evaluate_models(args.eval_only, args.eval_episodes, options, beads, not args.no_shipped)
         return
 
     from oet_agents.ihvin.model import IHVINGAT
@@ -189,13 +194,20 @@ def main() -> None:
     evaluate_models(saved[-1:], args.eval_episodes, options)
 
 
-def evaluate_models(paths: list[str], episodes: int, options: dict[str, Any]) -> None:
-    """Print :func:`raw_rows` for the shipped model and each of ``paths``."""
+def evaluate_models(
+    paths: list[str],
+    episodes: int,
+    options: dict[str, Any],
+    beads: list[int] | None = None,
+    shipped: bool = True,
+) -> None:
+    """Print :func:`raw_rows` for the shipped model (unless not ``shipped``) and ``paths``."""
     print(f"raw policy {options}, kinematic backend, validation seeds "
           f"20000..{20_000 + episodes - 1}:")  # fmt: skip
-    for label, path in [("shipped", None), *((p, p) for p in paths)]:
+    models = [("shipped", None)] if shipped else []
+    for label, path in [*models, *((p, p) for p in paths)]:
         print(label)
-        for line in raw_rows(path, episodes, [13, 19, 25], options):
+        for line in raw_rows(path, episodes, beads or [13, 19, 25], options):
             print(line, flush=True)
 
 

@@ -52,6 +52,12 @@ class IHVINGATConfig:
         graph_dim: Output size G of every graph layer.
         attention_dim: Size of the projection in the attention score (eq. 8).
         beta: Ratio of the communication radius to r_s (eq. 9; paper: 4).
+        static_map: Graph variants only: the HVIN branch also reads a fourth map, the
+            occupancy that the scene's other active beads do not explain (arrived beads,
+            obstacles, wall margins, padding: what stays put), computed from the nodes'
+            positions, types and r_s (:func:`~oet_agents.ihvin.model.static_occupancy`).
+            Not in the paper, whose one occupancy map cannot tell a bead that will move
+            from one that never will; off by default.
     """
 
     grid_shape: tuple[int, int] = (32, 32)
@@ -70,6 +76,7 @@ class IHVINGATConfig:
     graph_dim: int = 128
     attention_dim: int = 32
     beta: float = 4.0
+    static_map: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "grid_shape", tuple(self.grid_shape))
@@ -98,6 +105,13 @@ class IHVINGATConfig:
             "graph_dim", "attention_dim",
         ):  # fmt: skip
             _positive(name, getattr(self, name))
+        if not isinstance(self.static_map, bool):
+            raise ValueError(f"IHVINGATConfig.static_map must be a bool, got {self.static_map!r}")
+        if self.static_map and not self.uses_graph:
+            raise ValueError(
+                "IHVINGATConfig.static_map needs a graph variant (the other beads' "
+                f"positions), got variant {self.variant!r}"
+            )
         if not self.beta > 1.0:
             raise ValueError(f"IHVINGATConfig.beta must be > 1 (eq. 9), got {self.beta!r}")
 
@@ -115,6 +129,11 @@ class IHVINGATConfig:
     def uses_edge_weights(self) -> bool:
         """True for the enhanced attention of eq. 9 (type-dependent edges and weights)."""
         return self.variant == "ihvin-gat"
+
+    @property
+    def hvin_channels(self) -> int:
+        """Input maps of the HVIN branch: the observation's three, plus the static map."""
+        return 4 if self.static_map else 3
 
     @property
     def hierarchical(self) -> bool:

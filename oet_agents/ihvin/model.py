@@ -54,11 +54,13 @@ class CheckpointError(ValueError):
 class ValueIterationLevel(nn.Module):
     """One HVIN level: reward network and K Bellman updates as convolutions (eqs. 4–5)."""
 
-    def __init__(self, reward_hidden: int, q_channels: int, iterations: int) -> None:
+    def __init__(
+        self, reward_hidden: int, q_channels: int, iterations: int, in_channels: int = 3
+    ) -> None:
         super().__init__()
         self.iterations = iterations
         # Reward map from the input maps: a 3×3 then a 1×1 convolution (Fig. 5a; VIN's h, r).
-        self.reward_hidden = nn.Conv2d(3, reward_hidden, 3, padding=1)
+        self.reward_hidden = nn.Conv2d(in_channels, reward_hidden, 3, padding=1)
         self.reward = nn.Conv2d(reward_hidden, 1, 1, bias=False)
         # Bellman update Q(a) = Σ W^a * [R, V] (eq. 5) as one 3×3 convolution over [R, V].
         self.transition = nn.Conv2d(2, q_channels, 3, padding=1, bias=False)
@@ -85,11 +87,11 @@ class HVIN(nn.Module):
         c = config
         iters: tuple[int, ...] = c.vi_iterations if c.hierarchical else (sum(c.vi_iterations),)
         self.levels = nn.ModuleList(
-            ValueIterationLevel(c.reward_hidden, c.q_channels, k) for k in iters
+            ValueIterationLevel(c.reward_hidden, c.q_channels, k, c.hvin_channels) for k in iters
         )
 
     def forward(self, maps: Tensor) -> Tensor:
-        """Feature 1 of ``maps (M, 3, H, W)``."""
+        """Feature 1 of ``maps (M, C, H, W)`` (``C = config.hvin_channels``)."""
         pyramid = [maps]
         for _ in range(len(self.levels) - 1):
             pyramid.append(F.max_pool2d(pyramid[-1], 2))
@@ -407,6 +409,54 @@ class _IntraOpThreads:
             torch.set_num_threads(self.before)
 
 
+# ---------------------------------------------------------------------------- static map
+def static_occupancy(
+    maps: Tensor, positions: Tensor, types: Tensor, mask: Tensor, safe_distances: Tensor
+) -> Tensor:
+    """``(B, N, H, W)``: each bead's occupancy map less the other real beads' footprints.
+
+    What stays occupied is what will not move: arrived beads, obstacles, inflated
+    impurities and debris, wall margins and the padding (``IHVINGATConfig.static_map``).
+    A footprint is drawn as the env draws it
+    (:func:`oet_gym.safe_distance.footprint_offsets`): the cells whose centre is closer
+    than ``r_s[t_i][t_j]`` (here in cells) to bead j's cell, in bead i's target-centred
+    map (bead i at ``(H // 2, W // 2)``). A cell that another real bead's footprint covers
+    counts as free even where an arrived bead covers it too, except outside the workspace
+    (the maps are a workspace-sized patch), which stays occupied. Padding beads (``mask``
+    False) draw nothing.
+
+    Args:
+        maps: ``(B, N, C, H, W)`` observation maps (channel 2: occupancy).
+        positions: ``(B, N, 2)`` bead cells (row, col).
+        types: ``(B, N)`` type indices (any valid index on padding).
+        mask: ``(B, N)`` True for real beads.
+        safe_distances: ``(T, T)`` or ``(B, T, T)`` r_s in cells.
+    """
+    b, n, _, h, w = maps.shape
+    rs = safe_distances.to(torch.float64)
+    if rs.dim() == 2:
+        rs = rs.expand(b, -1, -1)
+    batch = torch.arange(b, device=maps.device)[:, None, None]
+    # squared distances are whole numbers: d² < r² exactly when d² <= ceil(r²) - 1
+    limit = torch.ceil(rs[batch, types[:, :, None], types[:, None, :]] ** 2).to(torch.int32) - 1
+    offset = (positions[:, None, :, :] - positions[:, :, None, :]).round().to(torch.int32)
+    rows = torch.arange(h, device=maps.device, dtype=torch.int32) - h // 2
+    cols = torch.arange(w, device=maps.device, dtype=torch.int32) - w // 2
+    d_row = rows[None, None, None, :] - offset[..., 0:1]  # (B, N_i, N_j, H): j's row offset
+    d_col = cols[None, None, None, :] - offset[..., 1:2]  # (B, N_i, N_j, W)
+    eye = torch.eye(n, dtype=torch.bool, device=maps.device)
+    # a pair that is not two real beads gets limit -1: it covers nothing
+    limit = limit.masked_fill(~(mask[:, :, None] & mask[:, None, :]) | eye, -1)
+    dist2 = d_row[..., :, None] ** 2 + d_col[..., None, :] ** 2  # (B, N_i, N_j, H, W)
+    covered = (dist2 <= limit[..., None, None]).any(dim=2)  # (B, N, H, W)
+    # outside the workspace (the padding) stays occupied under any footprint
+    cell = positions.round().to(torch.int32)
+    g_row = rows[None, None, :] + cell[..., 0:1]  # (B, N, H): the map rows' workspace rows
+    g_col = cols[None, None, :] + cell[..., 1:2]
+    inside = ((g_row >= 0) & (g_row < h))[..., :, None] & ((g_col >= 0) & (g_col < w))[..., None, :]
+    return maps[:, :, 2] * (~(covered & inside)).to(maps.dtype)
+
+
 # ---------------------------------------------------------------------------- the model
 class IHVINGAT(nn.Module):
     """IHVIN-GAT and its ablations (``config.variant``); see the module docstring.
@@ -527,7 +577,8 @@ class IHVINGAT(nn.Module):
             self._inference = _COMPILED[key]
             return True
         h, w = self.config.grid_shape
-        example = torch.zeros(example_beads, 3, h, w, device=self.pair_index.device)
+        channels = self.config.hvin_channels
+        example = torch.zeros(example_beads, channels, h, w, device=self.pair_index.device)
         try:
             with torch.no_grad(), warnings.catch_warnings():
                 # TorchScript is deprecated in favour of torch.compile, which needs a C++
@@ -568,7 +619,8 @@ class IHVINGAT(nn.Module):
         """
         h, w = self.config.grid_shape
         gen = torch.Generator().manual_seed(0)
-        probe = (torch.rand(2, 3, h, w, generator=gen) > 0.7).float().to(self.pair_index.device)
+        shape = (2, self.config.hvin_channels, h, w)
+        probe = (torch.rand(shape, generator=gen) > 0.7).float().to(self.pair_index.device)
         rows = slice(max(h // 2 - radius, 0), h // 2 + radius + 1)
         cols = slice(max(w // 2 - radius, 0), w // 2 + radius + 1)
         pairs = [("HVIN branch", hvin(probe), self.hvin(probe)[:, :, rows, cols])]
@@ -695,10 +747,10 @@ class IHVINGAT(nn.Module):
         if tuple(mask.shape) != (b, n):
             raise ValueError(f"mask must be ({b}, {n}), got {tuple(mask.shape)}")
         mask = mask.bool()
-        feats = self.node_features(maps[mask], threads)
-        nodes = feats.new_zeros(b, n, feats.shape[-1])
-        nodes[mask] = feats
         if not c.uses_graph:
+            feats = self.node_features(maps[mask], threads)
+            nodes = feats.new_zeros(b, n, feats.shape[-1])
+            nodes[mask] = feats
             return nodes
         if positions is None or types is None or safe_distances is None:
             raise ValueError(f"variant {c.variant!r} needs positions, types and safe_distances")
@@ -716,8 +768,14 @@ class IHVINGAT(nn.Module):
         real_types = types[mask]
         if real_types.numel() and (real_types.min() < 0 or real_types.max() >= t):
             raise ValueError(f"types must lie in [0, {t}), got {real_types.unique().tolist()}")
-        pos = positions.to(nodes.dtype)
+        pos = positions.to(maps.dtype)
         types = types.long().masked_fill(~mask, 0)  # padding may carry any type
+        if c.static_map:
+            static = static_occupancy(maps, pos, types, mask, safe_distances)
+            maps = torch.cat([maps, static[:, :, None]], dim=2)
+        feats = self.node_features(maps[mask], threads)
+        nodes = feats.new_zeros(b, n, feats.shape[-1])
+        nodes[mask] = feats
         adj, weights = self.graph_edges(pos, types, mask, safe_distances)
         pos_scaled = pos / float(max(c.grid_shape))
         x = nodes
@@ -757,9 +815,12 @@ class IHVINGAT(nn.Module):
         Args:
             path: The checkpoint.
             config: If given, the checkpoint's config must equal it, except in
-                ``free_fields``, fields that change no weight's shape (``"vi_iterations"``:
-                the value-iteration steps share their weights); the model is then built
-                with ``config`` and the checkpoint's weights.
+                ``free_fields``; the model is then built with ``config`` and the
+                checkpoint's weights. Free may be ``"vi_iterations"`` (the value-iteration
+                steps share their weights) and ``"static_map"``: a checkpoint without the
+                static map loads into a model with it, the reward networks' weights for
+                the fourth map set to zero, so the model computes the same function
+                until it is trained.
             map_location: Device for the tensors.
             free_fields: See ``config``.
 
@@ -791,6 +852,8 @@ class IHVINGAT(nn.Module):
         except (KeyError, TypeError, ValueError) as err:
             raise CheckpointError(f"{path}: bad config in checkpoint: {err}") from err
         if config is not None and saved != config:
+            if saved.static_map and not config.static_map:  # its weights would be lost
+                free_fields = tuple(f for f in free_fields if f != "static_map")
             diffs = _config_diffs(saved, config, skip=free_fields)
             if diffs:
                 raise CheckpointError(
@@ -801,9 +864,27 @@ class IHVINGAT(nn.Module):
         state = blob.get("state_dict")
         if not isinstance(state, dict):
             raise CheckpointError(f"{path}: checkpoint has no state_dict")
+        if saved.static_map and not json.loads(blob["config"]).get("static_map", False):
+            state = _with_static_inputs(state, model.state_dict())
         _check_state(path, model.state_dict(), state)
         model.load_state_dict(state)
         return model.to(map_location)
+
+
+def _with_static_inputs(state: dict[str, Any], expected: dict[str, Any]) -> dict[str, Any]:
+    """``state`` with zero weights for the static map added to the HVIN reward networks."""
+    out = dict(state)
+    for key, want in expected.items():
+        got = state.get(key)
+        if (
+            key.startswith("hvin.levels.")
+            and key.endswith("reward_hidden.weight")
+            and isinstance(got, Tensor)
+            and got.dim() == 4
+            and got.shape[1] + 1 == want.shape[1]
+        ):
+            out[key] = torch.cat([got, got.new_zeros(got.shape[0], 1, *got.shape[2:])], dim=1)
+    return out
 
 
 def _config_diffs(

@@ -695,10 +695,11 @@ def learning_rate(config: TrainConfig, progress: float) -> float:
 
 # ---------------------------------------------------------------------- the loop
 
-#: Config fields a ``TrainConfig.init`` checkpoint may differ in from ``model``: they
-#: change no weight's shape (the value iteration's transition and reward weights are
-#: shared by all its steps, so a level may run more or fewer of them).
-INIT_FREE_FIELDS = ("vi_iterations",)
+#: Config fields a ``TrainConfig.init`` checkpoint may differ in from ``model``: the
+#: value iteration's weights are shared by all its steps, so a level may run more or
+#: fewer of them; a checkpoint without the static map starts a model with it
+#: (:meth:`IHVINGAT.load`'s ``free_fields``).
+INIT_FREE_FIELDS = ("vi_iterations", "static_map")
 
 
 def _init_model(path: str, config: IHVINGATConfig) -> IHVINGAT:
