@@ -426,6 +426,14 @@ def test_init_starts_from_a_saved_model_and_rejects_another_architecture(
     with pytest.raises(TrainError, match="node_dim") as err:
         train(_config(data, tmp_path / "g", model=both, init=str(tmp_path / "a" / "best.pt")))
     assert "vi_iterations" not in str(err.value)
+    # The static map: the init's weights, zero weights for the new map, and it trains.
+    static = dict(SMALL, static_map=True)
+    grown = train(_config(data, tmp_path / "h", epochs=1, val_cases=0, max_scenes=4,
+                          model=static, init=str(tmp_path / "a" / "best.pt")))  # fmt: skip
+    assert grown.model.config.static_map
+    w = grown.model.hvin.levels[-1].reward_hidden.weight.detach()
+    assert w.shape[1] == 4 and float(w[:, 3].abs().max()) > 0  # trained away from zero
+    assert torch.allclose(w[:, :3], sa["hvin.levels.2.reward_hidden.weight"], atol=0.1)
 
 
 def test_dagger_rollouts_stop_at_dagger_max_steps(data: Path) -> None:
