@@ -1,5 +1,7 @@
 """Safe decoding of the IHVIN-GAT logits (no expert): conflict-free joint moves, detours."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -503,7 +505,9 @@ def test_the_sampled_checkpoint_ships_with_its_card_and_replays_a_seed():
 
     sampled = make_policy("ihvin-gat-sampled")
     assert isinstance(sampled, IHVINGATPolicy) and sampled.decode == "sample"
-    assert sampled.model.config == make_policy("ihvin-gat").model.config
+    # the shipped model's architecture, with the static map (IHVINGATConfig.static_map)
+    shipped = make_policy("ihvin-gat").model.config
+    assert sampled.model.config == dataclasses.replace(shipped, static_map=True)
     card = shipped_model_card(SHIPPED_SAMPLED)
     digest = hashlib.sha256(shipped_checkpoint(SHIPPED_SAMPLED).read_bytes()).hexdigest()
     assert card["sha256"] == digest and card["checkpoint"] == SHIPPED_SAMPLED

@@ -212,3 +212,42 @@ def test_compiled_and_eager_agree_and_nothing_is_nan(n: int) -> None:
     assert eager.shape == (1, n, N_ACTIONS)
     assert torch.isfinite(eager).all()
     torch.testing.assert_close(fast, eager, rtol=1e-4, atol=1e-4)
+
+
+def _dense_reference(maps, positions, types, mask, rs) -> np.ndarray:
+    """static_occupancy cell by cell, as the docstring says (numpy, float distances)."""
+    b, n, _, h, w = maps.shape
+    rs = np.broadcast_to(np.asarray(rs, dtype=np.float64), (b, 3, 3))
+    out = maps[:, :, 2].numpy().copy()
+    for s in range(b):
+        for i in range(n):
+            if not mask[s, i]:
+                continue
+            pi = positions[s, i].numpy().round()
+            for r in range(h):
+                for c in range(w):
+                    g = pi + np.array([r - h // 2, c - w // 2])
+                    if not (0 <= g[0] < h and 0 <= g[1] < w):
+                        continue  # padding stays
+                    for j in range(n):
+                        if j == i or not mask[s, j]:
+                            continue
+                        d = g - positions[s, j].numpy().round()
+                        if np.hypot(*d) < rs[s, int(types[s, i]), int(types[s, j])]:
+                            out[s, i, r, c] = 0.0
+                            break
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_stamped_footprints_equal_a_cell_by_cell_reference(seed: int) -> None:
+    g = torch.Generator().manual_seed(seed)
+    b, n = 2, 6
+    maps = (torch.rand(b, n, 3, 12, 12, generator=g) > 0.4).float()
+    positions = torch.randint(0, 12, (b, n, 2), generator=g).float()
+    types = torch.randint(0, 3, (b, n), generator=g)
+    mask = torch.rand(b, n, generator=g) > 0.2
+    rs = torch.rand(b, 3, 3, generator=g) * 4.0 + 0.5  # per scene, up to 4.5 cells
+    rs = (rs + rs.transpose(1, 2)) / 2
+    got = static_occupancy(maps, positions, types, mask, rs).numpy()
+    np.testing.assert_array_equal(got, _dense_reference(maps, positions, types, mask, rs))

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import warnings
 import zipfile
@@ -440,15 +441,27 @@ def static_occupancy(
     # squared distances are whole numbers: d² < r² exactly when d² <= ceil(r²) - 1
     limit = torch.ceil(rs[batch, types[:, :, None], types[:, None, :]] ** 2).to(torch.int32) - 1
     offset = (positions[:, None, :, :] - positions[:, :, None, :]).round().to(torch.int32)
-    rows = torch.arange(h, device=maps.device, dtype=torch.int32) - h // 2
-    cols = torch.arange(w, device=maps.device, dtype=torch.int32) - w // 2
-    d_row = rows[None, None, None, :] - offset[..., 0:1]  # (B, N_i, N_j, H): j's row offset
-    d_col = cols[None, None, None, :] - offset[..., 1:2]  # (B, N_i, N_j, W)
     eye = torch.eye(n, dtype=torch.bool, device=maps.device)
     # a pair that is not two real beads gets limit -1: it covers nothing
     limit = limit.masked_fill(~(mask[:, :, None] & mask[:, None, :]) | eye, -1)
-    dist2 = d_row[..., :, None] ** 2 + d_col[..., None, :] ** 2  # (B, N_i, N_j, H, W)
-    covered = (dist2 <= limit[..., None, None]).any(dim=2)  # (B, N, H, W)
+    # Stamp every pair's disc (cells within its reach) into bead i's map: O(pairs · reach²)
+    # instead of a distance per pair and cell.
+    reach = math.isqrt(max(int(limit.max()) if limit.numel() else 0, 0))
+    span = torch.arange(-reach, reach + 1, device=maps.device, dtype=torch.int32)
+    d_row, d_col = (t.reshape(-1) for t in torch.meshgrid(span, span, indexing="ij"))
+    near = (limit >= 0) & (offset[..., 0].abs() <= h // 2 + reach)
+    near &= offset[..., 1].abs() <= w // 2 + reach
+    bb, ii, jj = torch.nonzero(near, as_tuple=True)  # the pairs that can reach i's map
+    inside_disc = d_row[None] ** 2 + d_col[None] ** 2 <= limit[bb, ii, jj][:, None]  # (P, K²)
+    r = offset[bb, ii, jj, 0][:, None] + d_row[None] + h // 2  # map row of each stamp cell
+    c = offset[bb, ii, jj, 1][:, None] + d_col[None] + w // 2
+    hit = inside_disc & (r >= 0) & (r < h) & (c >= 0) & (c < w)
+    flat = ((bb[:, None] * n + ii[:, None]) * h + r) * w + c
+    covered = torch.zeros(b * n * h * w, dtype=torch.bool, device=maps.device)
+    covered[flat[hit].long()] = True
+    covered = covered.view(b, n, h, w)
+    rows = torch.arange(h, device=maps.device, dtype=torch.int32) - h // 2
+    cols = torch.arange(w, device=maps.device, dtype=torch.int32) - w // 2
     # outside the workspace (the padding) stays occupied under any footprint
     cell = positions.round().to(torch.int32)
     g_row = rows[None, None, :] + cell[..., 0:1]  # (B, N, H): the map rows' workspace rows
