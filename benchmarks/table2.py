@@ -116,7 +116,11 @@ def run_row(label: str, path: str, n: int, mode: str, args: argparse.Namespace) 
 
 
 def forward_times(
-    path: str, counts: tuple[int, ...] = (25, 100), threads: int = 2, repeats: int = 15
+    path: str,
+    counts: tuple[int, ...] = (25, 100),
+    threads: int = 2,
+    repeats: int = 15,
+    sampled: str | None = None,
 ) -> dict:
     """Forward time (ms, best and median of ``repeats``) on synthetic scenes, per bead count.
 
@@ -125,7 +129,9 @@ def forward_times(
     frozen TorchScript graphs, :meth:`IHVINGAT.compile_for_inference`, all beads on the
     calling thread; a compiled pass always runs with one intra-op thread) and ``"jit"``
     (the same graphs with the beads split over the ``threads`` threads, one
-    single-threaded chunk each: what :class:`IHVINGATPolicy` runs).
+    single-threaded chunk each: what :class:`IHVINGATPolicy` runs). With ``sampled`` (a
+    checkpoint), ``"jit-sampled"`` is that checkpoint run as ``"jit"`` (the sampled
+    policy's model, which has the static map).
     """
     import torch
 
@@ -138,7 +144,11 @@ def forward_times(
     jit = IHVINGAT.load(path)
     jit.compile_for_inference()
     split = ihvin_model.MIN_BEADS_PER_THREAD
-    modes = (("eager", eager, split), ("jit-1", jit, 1 << 30), ("jit", jit, split))
+    modes = [("eager", eager, split), ("jit-1", jit, 1 << 30), ("jit", jit, split)]
+    if sampled is not None:
+        other = IHVINGAT.load(sampled)
+        other.compile_for_inference()
+        modes.append(("jit-sampled", other, split))
     h, w = eager.config.grid_shape
     gen = torch.Generator().manual_seed(0)
     out: dict = {}
@@ -175,6 +185,7 @@ def act_times(
     threads: int = 2,
     seed0: int = 10_000,
     modes: tuple[str, ...] = ("raw", "safe", "guided", "guided-inline"),
+    sampled: str | None = None,
 ) -> list[dict]:
     """``IHVINGATPolicy.act`` time (ms) on real task states with all ``n`` beads active.
 
@@ -185,7 +196,8 @@ def act_times(
     first. One policy per mode (of :data:`MODES`, unshielded; ``"guided-inline"`` is
     ``"guided"`` with its path prior computed after the model on the calling thread,
     ``prior_thread=False``), called alternately on the same states (so all see the same
-    machine load); the env steps with the first one's actions.
+    machine load); the env steps with the first one's actions. With ``sampled`` (a
+    checkpoint), a ``"sampled"`` mode runs it with ``decode="sample"`` as well.
     """
     import torch
 
@@ -196,6 +208,9 @@ def act_times(
     torch.set_num_threads(threads)
     options = {**MODES, "guided-inline": {**MODES["guided"], "prior_thread": False}}
     policies = [IHVINGATPolicy.load(path, **options[mode]) for mode in modes]
+    if sampled is not None:
+        modes = (*modes, "sampled")
+        policies.append(IHVINGATPolicy.load(sampled, **MODES["sampled"]))
     env = oet_gym.parallel_env({"bead_counts": split_counts(n), "backend": "kinematic"})
     times: list[list[float]] = [[] for _ in modes]
     for k in range(seeds):
@@ -344,13 +359,13 @@ def main() -> None:
             f"{paper:>16s} {row['wall_s']:7.0f} {_quartiles(row['PI_quartiles']):>16s}",
             flush=True,
         )
-    timing = {th: forward_times(path, threads=th) for th in (1, 2)}
+    timing = {th: forward_times(path, threads=th, sampled=sampled) for th in (1, 2)}
     for th, per_n in timing.items():
         for n, by_mode in per_n.items():
             print(f"forward pass, {n} synthetic beads, {th} thread(s): " + ", ".join(
                 f"{mode} best {t['best_ms']:.1f} ms, median {t['median_ms']:.1f} ms"
                 for mode, t in by_mode.items()))  # fmt: skip
-    acts = act_times(path, 25, threads=2)
+    acts = act_times(path, 25, threads=2, sampled=sampled)
     for a in acts:
         print(
             f"policy.act ({a['mode']}), {a['beads']} beads all active (real states), "
