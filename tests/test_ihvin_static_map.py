@@ -14,19 +14,7 @@ from oet_agents.ihvin.train import Scene, augment_scene
 from oet_gym.actions import N_ACTIONS
 from oet_gym.envs.parallel import parallel_env
 from oet_gym.safe_distance import footprint_offsets
-
-SMALL = IHVINGATConfig(
-    grid_shape=(16, 16),
-    reward_hidden=8,
-    vi_iterations=(3, 3, 3),
-    resnet_stem=8,
-    resnet_bottleneck=8,
-    resnet_out=16,
-    resnet_blocks=2,
-    node_dim=32,
-    graph_dim=32,
-    attention_dim=8,
-)
+from tests.test_ihvin_model import SMALL  # the small model sizes of the model tests
 
 
 def disc(h: int, w: int, centre: tuple[int, int], radius: float) -> torch.Tensor:
