@@ -864,6 +864,7 @@ class IHVINGAT(nn.Module):
             saved = IHVINGATConfig.from_dict(json.loads(blob["config"]))
         except (KeyError, TypeError, ValueError) as err:
             raise CheckpointError(f"{path}: bad config in checkpoint: {err}") from err
+        built = saved
         if config is not None and saved != config:
             if saved.static_map and not config.static_map:  # its weights would be lost
                 free_fields = tuple(f for f in free_fields if f != "static_map")
@@ -872,12 +873,12 @@ class IHVINGAT(nn.Module):
                 raise CheckpointError(
                     f"{path}: checkpoint config differs from the expected: {diffs}"
                 )
-            saved = config
-        model = cls(saved)
+            built = config
+        model = cls(built)
         state = blob.get("state_dict")
         if not isinstance(state, dict):
             raise CheckpointError(f"{path}: checkpoint has no state_dict")
-        if saved.static_map and not json.loads(blob["config"]).get("static_map", False):
+        if built.static_map and not saved.static_map:
             state = _with_static_inputs(state, model.state_dict())
         _check_state(path, model.state_dict(), state)
         model.load_state_dict(state)
