@@ -58,6 +58,13 @@ class IHVINGATConfig:
             positions, types and r_s (:func:`~oet_agents.ihvin.model.static_occupancy`).
             Not in the paper, whose one occupancy map cannot tell a bead that will move
             from one that never will; off by default.
+        path_features: Graph variants only: the fusion layer also reads
+            :data:`~oet_agents.ihvin.model.N_PATH_FEATURES` numbers per bead from its
+            shortest path to the goal around what stays (the static map's occupied cells;
+            :func:`~oet_agents.ihvin.model.path_features`): per move, how much nearer the
+            goal it takes the bead, and the remaining path and its detour. The value
+            iteration sees only as far as its iterations reach; this is the whole path.
+            Not in the paper; off by default. Maps at most 64 cells wide.
     """
 
     grid_shape: tuple[int, int] = (32, 32)
@@ -77,6 +84,7 @@ class IHVINGATConfig:
     attention_dim: int = 32
     beta: float = 4.0
     static_map: bool = False
+    path_features: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "grid_shape", tuple(self.grid_shape))
@@ -111,6 +119,20 @@ class IHVINGATConfig:
             raise ValueError(
                 "IHVINGATConfig.static_map needs a graph variant (the other beads' "
                 f"positions), got variant {self.variant!r}"
+            )
+        if not isinstance(self.path_features, bool):
+            raise ValueError(
+                f"IHVINGATConfig.path_features must be a bool, got {self.path_features!r}"
+            )
+        if self.path_features and not self.uses_graph:
+            raise ValueError(
+                "IHVINGATConfig.path_features needs a graph variant (the static map needs "
+                f"the other beads' positions), got variant {self.variant!r}"
+            )
+        if self.path_features and self.grid_shape[1] > 64:
+            raise ValueError(
+                "IHVINGATConfig.path_features needs maps at most 64 cells wide, got "
+                f"grid_shape {self.grid_shape!r}"
             )
         if not self.beta > 1.0:
             raise ValueError(f"IHVINGATConfig.beta must be > 1 (eq. 9), got {self.beta!r}")

@@ -26,6 +26,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -470,6 +471,108 @@ def static_occupancy(
     return maps[:, :, 2] * (~(covered & inside)).to(maps.dtype)
 
 
+# ---------------------------------------------------------------------------- path features
+#: Path features per bead (``IHVINGATConfig.path_features``): the progress of each of the
+#: nine moves along the static shortest path, the remaining path, its detour and whether
+#: the goal is in reach.
+N_PATH_FEATURES = N_ACTIONS + 3
+#: :func:`path_features`' value for a move onto a cell that is not free or from which the
+#: goal is out of reach (below any real progress, which is -1, 0 or 1).
+BLOCKED_PROGRESS = -3.0
+#: Widest map :func:`path_steps` takes (one 64-bit word per map row).
+MAX_PATH_WIDTH = 64
+
+
+def path_steps(free: np.ndarray, goal: np.ndarray, centre: tuple[int, int]) -> np.ndarray:
+    """``(M, 9)`` moves from the 3 × 3 cells around ``centre`` to the goal; -1: no path.
+
+    A breadth-first search over the free cells of each map, 8-connected (every move
+    counts 1: the Chebyshev metric of the grid, with obstacles), from the goal cells
+    (``goal``, sources even where not free) outwards until the nine cells (in
+    ``oet_gym.actions.ACTION_DELTAS`` order around ``centre``) are reached or nothing new
+    is. Every map row is one 64-bit word, so one BFS layer of all ``M`` maps is a few
+    shifts, ors and ands on an ``(M, H)`` array. A cell outside the map, not free, or
+    without a path gets -1.
+
+    Args:
+        free: ``(M, H, W)`` bool, the cells a bead may stand on (``W`` <= 64).
+        goal: ``(M, H, W)`` bool, the goal cells.
+        centre: ``(row, col)`` of the bead.
+    """
+    from oet_gym.actions import ACTION_DELTAS
+
+    h, w = free.shape[1:]
+    if w > MAX_PATH_WIDTH:
+        raise ValueError(f"path_steps: maps at most {MAX_PATH_WIDTH} wide, got {w}")
+    weights = np.left_shift(np.uint64(1), np.arange(w, dtype=np.uint64))
+    free = free | goal
+    free_bits = (free.astype(np.uint64) * weights).sum(axis=2, dtype=np.uint64)  # (M, H)
+    reached = (goal.astype(np.uint64) * weights).sum(axis=2, dtype=np.uint64)
+    full = np.uint64((1 << w) - 1)
+    one = np.uint64(1)
+    rr = centre[0] + ACTION_DELTAS[:, 0]
+    cc = centre[1] + ACTION_DELTAS[:, 1]
+    inside = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+    rr, cc = np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1).astype(np.uint64)
+    # the cells that can still be reached: free ones inside the map
+    open_ = free[:, rr, cc.astype(np.int64)] & inside[None, :]
+    steps = np.where(((reached[:, rr] >> cc) & one).astype(bool) & open_, 0, -1)
+    todo = open_ & (steps < 0)
+    grown = np.empty_like(reached)
+    for k in range(1, h * w + 1):
+        if not todo.any():
+            break
+        row = reached | ((reached << one) & full) | (reached >> one)
+        grown[:] = row
+        grown[:, 1:] |= row[:, :-1]
+        grown[:, :-1] |= row[:, 1:]
+        grown &= free_bits
+        if np.array_equal(grown, reached):
+            break
+        reached, grown = grown, reached
+        hit = ((reached[:, rr] >> cc) & one).astype(bool) & todo
+        steps[hit] = k
+        todo &= ~hit
+    return steps
+
+
+def path_features(static: Tensor, goal_map: Tensor) -> Tensor:
+    """``(M, N_PATH_FEATURES)`` static-path features of target-centred maps.
+
+    ``static``: ``(M, H, W)`` occupancy that stays (:func:`static_occupancy`; > 0.5 is
+    occupied); ``goal_map``: ``(M, H, W)``, the goal cell > 0.5. The bead stands at
+    ``(H // 2, W // 2)``. Per bead, from the moves to the goal along the shortest path
+    around what stays (:func:`path_steps`, Chebyshev): for every move ``a`` (in
+    ``oet_gym.actions`` order) how much nearer the goal its cell is than the bead's (-1, 0
+    or 1; 0 for STOP; :data:`BLOCKED_PROGRESS` where the cell is not free or the goal out
+    of reach from it), then the remaining moves and the detour (remaining minus the
+    straight Chebyshev distance), both over the map's side, and 1 if the goal is in reach
+    (else all 0 but the blocked moves). The guided decoding adds a path prior like this
+    to the logits; here the model gets it as an input and learns how to use it. A goal
+    outside the map is projected onto its edge (the observation's rule), so the path is
+    then the one to that edge cell.
+    """
+    m, h, w = static.shape
+    r, c = h // 2, w // 2
+    free = static.detach().cpu().numpy() <= 0.5
+    free[:, r, c] = True  # where the bead stands
+    goal = goal_map.detach().cpu().numpy() > 0.5
+    steps = torch.from_numpy(path_steps(free, goal, (r, c))).to(static.device, static.dtype)
+    here = steps[:, 0]
+    reach = here >= 0
+    ok = reach[:, None] & (steps >= 0)
+    progress = torch.where(ok, here[:, None] - steps, torch.full_like(steps, BLOCKED_PROGRESS))
+    goal_rc = torch.from_numpy(goal.reshape(m, -1).argmax(axis=1)).to(static.device)
+    straight = torch.maximum((goal_rc // w - r).abs(), (goal_rc % w - c).abs()).to(static.dtype)
+    side = float(max(h, w))
+    zero = torch.zeros_like(here)
+    remaining = torch.where(reach, here / side, zero)
+    detour = torch.where(reach, (here - straight) / side, zero)
+    return torch.cat(
+        [progress, remaining[:, None], detour[:, None], reach[:, None].to(static.dtype)], dim=1
+    )
+
+
 # ---------------------------------------------------------------------------- the model
 class IHVINGAT(nn.Module):
     """IHVIN-GAT and its ablations (``config.variant``); see the module docstring.
@@ -496,7 +599,10 @@ class IHVINGAT(nn.Module):
             # Node feature: the 3×3 patch of Feature 1, flattened, stacked with Feature 2
             # projected to the same size, then a linear layer (Fig. 5c).
             self.feature2_proj = nn.Linear(c.resnet_out, 9 * q) if c.uses_resnet else None
-            self.fusion = nn.Linear(18 * q if c.uses_resnet else 9 * q, c.node_dim)
+            width = 18 * q if c.uses_resnet else 9 * q
+            if c.path_features:  # the path features join last
+                width += N_PATH_FEATURES
+            self.fusion = nn.Linear(width, c.node_dim)
             dims = [c.node_dim] + [c.graph_dim] * c.graph_layers
             self.graph = nn.ModuleList(
                 GraphAttentionLayer(dims[i], dims[i + 1], c.graph_hops, c.attention_dim)
@@ -678,10 +784,12 @@ class IHVINGAT(nn.Module):
         """Whether a call now runs the compiled inference graphs."""
         return self._inference is not None and not self.training and not torch.is_grad_enabled()
 
-    def node_features(self, maps: Tensor, threads: int = 1) -> Tensor:
-        """Per-bead features of ``maps (M, 3, H, W)``.
+    def node_features(self, maps: Tensor, threads: int = 1, extra: Tensor | None = None) -> Tensor:
+        """Per-bead features of ``maps (M, C, H, W)``.
 
         ``(M, node_dim)`` for the graph variants, ``(M, 9)`` logits for the single-target ones.
+        ``extra`` (``(M, N_PATH_FEATURES)``, with ``config.path_features``) joins the
+        fusion layer's input after Feature 1 and Feature 2.
         With the compiled graphs, the beads are split over ``threads`` OS threads, in
         calls of at most :data:`MAX_BEADS_PER_CALL` beads (:func:`_per_bead_parallel`).
         """
@@ -701,6 +809,8 @@ class IHVINGAT(nn.Module):
         assert local is not None
         if feature2 is not None and self.feature2_proj is not None:
             local = torch.cat([local, self.feature2_proj(feature2)], dim=1)
+        if extra is not None:
+            local = torch.cat([local, extra.to(local.dtype)], dim=1)
         out = self.fusion(local)
         return F.relu(out) if c.uses_graph else out
 
@@ -783,10 +893,14 @@ class IHVINGAT(nn.Module):
             raise ValueError(f"types must lie in [0, {t}), got {real_types.unique().tolist()}")
         pos = positions.to(maps.dtype)
         types = types.long().masked_fill(~mask, 0)  # padding may carry any type
-        if c.static_map:
+        extra = None
+        if c.static_map or c.path_features:
             static = static_occupancy(maps, pos, types, mask, safe_distances)
-            maps = torch.cat([maps, static[:, :, None]], dim=2)
-        feats = self.node_features(maps[mask], threads)
+            if c.path_features:
+                extra = path_features(static[mask], maps[:, :, 1][mask])
+            if c.static_map:
+                maps = torch.cat([maps, static[:, :, None]], dim=2)
+        feats = self.node_features(maps[mask], threads, extra)
         nodes = feats.new_zeros(b, n, feats.shape[-1])
         nodes[mask] = feats
         adj, weights = self.graph_edges(pos, types, mask, safe_distances)
@@ -833,7 +947,8 @@ class IHVINGAT(nn.Module):
                 steps share their weights) and ``"static_map"``: a checkpoint without the
                 static map loads into a model with it, the reward networks' weights for
                 the fourth map set to zero, so the model computes the same function
-                until it is trained.
+                until it is trained; likewise ``"path_features"`` (zero fusion weights
+                for the path features).
             map_location: Device for the tensors.
             free_fields: See ``config``.
 
@@ -866,8 +981,9 @@ class IHVINGAT(nn.Module):
             raise CheckpointError(f"{path}: bad config in checkpoint: {err}") from err
         built = saved
         if config is not None and saved != config:
-            if saved.static_map and not config.static_map:  # its weights would be lost
-                free_fields = tuple(f for f in free_fields if f != "static_map")
+            for name in ("static_map", "path_features"):  # its weights would be lost
+                if getattr(saved, name) and not getattr(config, name):
+                    free_fields = tuple(f for f in free_fields if f != name)
             diffs = _config_diffs(saved, config, skip=free_fields)
             if diffs:
                 raise CheckpointError(
@@ -880,6 +996,8 @@ class IHVINGAT(nn.Module):
             raise CheckpointError(f"{path}: checkpoint has no state_dict")
         if built.static_map and not saved.static_map:
             state = _with_static_inputs(state, model.state_dict())
+        if built.path_features and not saved.path_features:
+            state = _with_path_inputs(state, model.state_dict())
         _check_state(path, model.state_dict(), state)
         model.load_state_dict(state)
         return model.to(map_location)
@@ -898,6 +1016,19 @@ def _with_static_inputs(state: dict[str, Any], expected: dict[str, Any]) -> dict
             and got.shape[1] + 1 == want.shape[1]
         ):
             out[key] = torch.cat([got, got.new_zeros(got.shape[0], 1, *got.shape[2:])], dim=1)
+    return out
+
+
+def _with_path_inputs(state: dict[str, Any], expected: dict[str, Any]) -> dict[str, Any]:
+    """``state`` with zero fusion weights for the path features (the last inputs)."""
+    out = dict(state)
+    got, want = state.get("fusion.weight"), expected["fusion.weight"]
+    if (
+        isinstance(got, Tensor)
+        and got.dim() == 2
+        and got.shape[1] + N_PATH_FEATURES == want.shape[1]
+    ):
+        out["fusion.weight"] = torch.cat([got, got.new_zeros(got.shape[0], N_PATH_FEATURES)], 1)
     return out
 
 

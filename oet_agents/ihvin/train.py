@@ -699,7 +699,7 @@ def learning_rate(config: TrainConfig, progress: float) -> float:
 #: value iteration's weights are shared by all its steps, so a level may run more or
 #: fewer of them; a checkpoint without the static map starts a model with it
 #: (:meth:`IHVINGAT.load`'s ``free_fields``).
-INIT_FREE_FIELDS = ("vi_iterations", "static_map")
+INIT_FREE_FIELDS = ("vi_iterations", "static_map", "path_features")
 
 
 def _init_model(path: str, config: IHVINGATConfig) -> IHVINGAT:

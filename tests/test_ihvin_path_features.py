@@ -1,0 +1,211 @@
+"""``IHVINGATConfig.path_features``: every move's progress along the static shortest path."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from oet_agents.ihvin import IHVINGAT, CheckpointError, IHVINGATConfig, inputs_from_env
+from oet_agents.ihvin.model import (
+    BLOCKED_PROGRESS,
+    N_PATH_FEATURES,
+    path_features,
+    path_steps,
+    static_occupancy,
+)
+from oet_gym.actions import ACTION_DELTAS, N_ACTIONS, dihedral_action_permutations, transform_grid
+from oet_gym.envs.parallel import parallel_env
+from tests.test_ihvin_model import SMALL
+from tests.test_ihvin_static_map import scene
+
+PATHS = dataclasses.replace(SMALL, path_features=True)
+
+
+def bfs_reference(free: np.ndarray, goal: np.ndarray, centre: tuple[int, int]) -> list[int]:
+    """Moves from the nine cells around ``centre`` to the goal (scipy, 8-connected, -1: none)."""
+    h, w = free.shape
+    open_ = free | goal
+    rows, cols = [], []
+    for r in range(h):
+        for c in range(w):
+            for dr, dc in ACTION_DELTAS[1:]:
+                r2, c2 = r + dr, c + dc
+                if open_[r, c] and 0 <= r2 < h and 0 <= c2 < w and open_[r2, c2]:
+                    rows.append(r * w + c)
+                    cols.append(r2 * w + c2)
+    graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(h * w, h * w)).tocsr()
+    dist = dijkstra(graph, unweighted=True, indices=np.flatnonzero(goal), min_only=True)
+    out = []
+    for dr, dc in ACTION_DELTAS:
+        r, c = centre[0] + dr, centre[1] + dc
+        inside = 0 <= r < h and 0 <= c < w
+        ok = inside and open_[r, c] and np.isfinite(dist[r * w + c])
+        out.append(int(dist[r * w + c]) if ok else -1)
+    return out
+
+
+@pytest.mark.parametrize(
+    ("shape", "density", "centre"),
+    [((16, 16), 0.3, (8, 8)), ((32, 32), 0.4, (16, 16)), ((12, 64), 0.35, (0, 63))],
+)
+def test_path_steps_equal_a_breadth_first_search(shape, density, centre) -> None:
+    rng = np.random.default_rng(sum(shape))
+    m = 6
+    free = rng.random((m, *shape)) > density
+    goal = np.zeros_like(free)
+    for i in range(m):
+        goal[i, rng.integers(shape[0]), rng.integers(shape[1])] = True
+    goal[0] = False
+    goal[0, 0, 0] = free[0, 0, 0] = False  # a goal on a blocked cell is still a source
+    got = path_steps(free, goal, centre)
+    assert got.shape == (m, N_ACTIONS)
+    expect = np.array([bfs_reference(free[i], goal[i], centre) for i in range(m)])
+    np.testing.assert_array_equal(got, expect)
+    assert (got == -1).any() and (got > 3).any()  # the case holds walls and long paths
+
+
+def test_path_steps_refuse_maps_wider_than_a_word() -> None:
+    with pytest.raises(ValueError, match="at most 64 wide, got 65"):
+        path_steps(np.ones((1, 4, 65), bool), np.zeros((1, 4, 65), bool), (2, 2))
+
+
+def test_a_wall_makes_the_detour_the_progress() -> None:
+    # Bead at (8, 8); goal at (8, 12) behind a wall in column 10, rows 3..15: the way round
+    # goes over row 2, 6 moves up to (2, 10) and 6 down to the goal, against 4 straight.
+    static = torch.zeros(1, 16, 16)
+    static[0, 3:15, 10] = 1.0
+    static[0, 15, :] = 1.0  # the bottom row closed: the only way round is over the top
+    goal = torch.zeros(1, 16, 16)
+    goal[0, 8, 12] = 1.0
+    f = path_features(static, goal)[0]
+    assert f.shape == (N_PATH_FEATURES,)
+    here = 6 + 6
+    steps = path_steps((static <= 0.5).numpy(), (goal > 0.5).numpy(), (8, 8))[0]
+    assert steps[0] == here
+    progress = f[:N_ACTIONS].numpy()
+    np.testing.assert_array_equal(progress, float(here) - steps)
+    up_right = 6  # ACTION_DELTAS[6] == (-1, 1)
+    assert tuple(ACTION_DELTAS[up_right]) == (-1, 1)
+    assert progress[up_right] == 1.0 and progress[0] == 0.0
+    assert progress[2] == -1.0  # down (towards the closed bottom) loses a move
+    torch.testing.assert_close(f[N_ACTIONS], torch.tensor(here / 16.0))
+    torch.testing.assert_close(f[N_ACTIONS + 1], torch.tensor((here - 4) / 16.0))  # detour
+    assert f[N_ACTIONS + 2] == 1.0
+    # walled in: out of reach, every move blocked, remaining and detour 0
+    static[0, :, 10] = 1.0
+    static[0, 8, 12] = 0.0
+    f = path_features(static, goal)[0]
+    assert bool((f[:N_ACTIONS] == BLOCKED_PROGRESS).all())
+    assert f[N_ACTIONS:].tolist() == [0.0, 0.0, 0.0]
+
+
+def test_they_commute_with_the_dihedral_symmetries() -> None:
+    # Row 0 and column 0 rotate out of an even grid (transform_grid): keep them occupied,
+    # so the free cells map one to one.
+    rng = np.random.default_rng(3)
+    static = (rng.random((4, 16, 16)) > 0.75).astype(np.float32)
+    static[:, 0, :] = static[:, :, 0] = 1.0
+    goal = np.zeros((4, 16, 16), np.float32)
+    for i in range(4):
+        goal[i, rng.integers(1, 16), rng.integers(1, 16)] = 1.0
+    base = path_features(torch.from_numpy(static), torch.from_numpy(goal)).numpy()
+    assert (base[:, :N_ACTIONS] == 1.0).any()
+    perms = dihedral_action_permutations()
+    for g in range(1, 8):
+        moved = path_features(
+            torch.from_numpy(transform_grid(static, g, fill=1.0)),
+            torch.from_numpy(transform_grid(goal, g)),
+        ).numpy()
+        # action a's feature is action perms[g, a]'s after the symmetry
+        np.testing.assert_array_equal(moved[:, perms[g]], base[:, :N_ACTIONS], err_msg=g)
+        np.testing.assert_allclose(moved[:, N_ACTIONS:], base[:, N_ACTIONS:], err_msg=g)
+
+
+def test_on_the_env_the_best_moves_follow_a_shortest_path() -> None:
+    env = parallel_env(bead_counts=(4, 4, 4), grid_shape=(16, 16), backend="kinematic")
+    observations, infos = env.reset(seed=2)
+    x = inputs_from_env(observations, infos)
+    static = static_occupancy(x["maps"], x["positions"], x["types"], x["mask"],
+                              x["safe_distances"])[0]  # fmt: skip
+    f = path_features(static, x["maps"][0, :, 1])
+    assert f.shape == (12, N_PATH_FEATURES)
+    reach = f[:, N_ACTIONS + 2] == 1.0
+    assert reach.any()
+    # a bead in reach of its goal and not on it has a move that gets nearer by one
+    moving = reach & (f[:, N_ACTIONS] > 0)
+    assert bool((f[moving, :N_ACTIONS].max(dim=1).values == 1.0).all())
+    assert bool((f[:, N_ACTIONS + 1] >= 0).all())  # a path is never shorter than straight
+
+
+def test_config_validation() -> None:
+    with pytest.raises(ValueError, match="path_features needs a graph variant"):
+        IHVINGATConfig(variant="hvin", path_features=True)
+    with pytest.raises(ValueError, match="path_features must be a bool"):
+        IHVINGATConfig(path_features="yes")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="at most 64 cells wide"):
+        IHVINGATConfig(grid_shape=(68, 68), path_features=True)
+    assert IHVINGATConfig.from_dict(PATHS.to_dict()) == PATHS
+    old = SMALL.to_dict()
+    del old["path_features"]
+    assert IHVINGATConfig.from_dict(old).path_features is False
+
+
+def test_a_checkpoint_without_them_starts_a_model_with_them_unchanged(tmp_path) -> None:
+    torch.manual_seed(0)
+    plain = IHVINGAT(SMALL).eval()
+    path = tmp_path / "plain.pt"
+    plain.save(path)
+    with pytest.raises(CheckpointError, match="path_features: checkpoint False, expected True"):
+        IHVINGAT.load(path, config=PATHS)
+    model = IHVINGAT.load(path, config=PATHS, free_fields=("path_features",)).eval()
+    w = model.fusion.weight
+    assert w.shape[1] == plain.fusion.weight.shape[1] + N_PATH_FEATURES
+    assert bool((w[:, -N_PATH_FEATURES:] == 0).all())
+    inputs = scene(7)
+    with torch.no_grad():
+        torch.testing.assert_close(model(**inputs), plain(**inputs), rtol=0, atol=1e-6)
+        model.fusion.weight[:, -N_PATH_FEATURES:] = 0.5  # now the features count
+        assert not torch.allclose(model(**inputs), plain(**inputs))
+    model.save(tmp_path / "paths.pt")
+    with pytest.raises(CheckpointError, match="path_features: checkpoint True, expected False"):
+        IHVINGAT.load(tmp_path / "paths.pt", config=SMALL, free_fields=("path_features",))
+    # both new inputs at once, as `oet train --init` grows a plain checkpoint
+    both = dataclasses.replace(PATHS, static_map=True)
+    grown = IHVINGAT.load(path, config=both, free_fields=("static_map", "path_features"))
+    with torch.no_grad():
+        torch.testing.assert_close(grown.eval()(**inputs), plain(**inputs), rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("n", [1, 5, 17])
+def test_compiled_and_eager_agree_and_nothing_is_nan(n: int) -> None:
+    torch.manual_seed(n)
+    model = IHVINGAT(dataclasses.replace(PATHS, static_map=True)).eval()
+    with torch.no_grad():
+        model.fusion.weight[:, -N_PATH_FEATURES:] += 0.3
+    inputs = scene(n, seed=n)
+    with torch.no_grad():
+        eager = model(**inputs)
+        assert model.compile_for_inference()
+        fast = model(**inputs)
+    assert eager.shape == (1, n, N_ACTIONS)
+    assert torch.isfinite(eager).all()
+    torch.testing.assert_close(fast, eager, rtol=1e-4, atol=1e-4)
+
+
+def test_padding_beads_get_no_features_and_change_nothing() -> None:
+    torch.manual_seed(1)
+    model = IHVINGAT(PATHS).eval()
+    inputs = scene(6, seed=4)
+    padded = {k: v.clone() for k, v in inputs.items()}
+    padded["mask"][0, 4:] = False
+    with torch.no_grad():
+        out = model(**padded)
+        alone = model(**{**inputs, **{k: inputs[k][:, :4] for k in
+                                      ("maps", "positions", "types", "mask")}})  # fmt: skip
+    assert bool((out[0, 4:] == 0).all())
+    torch.testing.assert_close(out[:, :4], alone, rtol=1e-5, atol=1e-5)
