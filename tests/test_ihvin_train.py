@@ -15,6 +15,7 @@ import oet_gym  # noqa: E402
 from oet_agents import make_policy, run_episode  # noqa: E402
 from oet_agents.dataset_generate import GenerationSpec, TaskSampler, generate  # noqa: E402
 from oet_agents.ihvin import IHVINGAT, IHVINGATConfig  # noqa: E402
+from oet_agents.ihvin.model import N_PATH_FEATURES  # noqa: E402
 from oet_agents.ihvin.policy import IHVINGATPolicy  # noqa: E402
 from oet_agents.ihvin.train import (  # noqa: E402
     Scene,
@@ -434,6 +435,13 @@ def test_init_starts_from_a_saved_model_and_rejects_another_architecture(
     w = grown.model.hvin.levels[-1].reward_hidden.weight.detach()
     assert w.shape[1] == 4 and float(w[:, 3].abs().max()) > 0  # trained away from zero
     assert torch.allclose(w[:, :3], sa["hvin.levels.2.reward_hidden.weight"], atol=0.1)
+    # The path features likewise: zero fusion weights for them, trained away from zero.
+    paths = dict(SMALL, path_features=True)
+    grown = train(_config(data, tmp_path / "i", epochs=1, val_cases=0, max_scenes=4,
+                          model=paths, init=str(tmp_path / "a" / "best.pt")))  # fmt: skip
+    fw = grown.model.fusion.weight.detach()
+    assert fw.shape[1] == sa["fusion.weight"].shape[1] + N_PATH_FEATURES
+    assert float(fw[:, -N_PATH_FEATURES:].abs().max()) > 0
 
 
 def test_dagger_rollouts_stop_at_dagger_max_steps(data: Path) -> None:
