@@ -21,9 +21,16 @@ from oet_agents.ihvin.model import (
 from oet_gym.actions import ACTION_DELTAS, N_ACTIONS, dihedral_action_permutations, transform_grid
 from oet_gym.envs.parallel import parallel_env
 from tests.test_ihvin_model import SMALL
-from tests.test_ihvin_static_map import scene
+from tests.test_ihvin_static_map import scene as static_scene
 
 PATHS = dataclasses.replace(SMALL, path_features=True)
+
+
+def scene(n: int, seed: int = 0) -> dict[str, torch.Tensor]:
+    """The static-map tests' random scene, with goals."""
+    inputs = static_scene(n, seed)
+    g = torch.Generator().manual_seed(seed + 100)
+    return {**inputs, "goals": torch.randint(0, 16, (1, n, 2), generator=g).float()}
 
 
 def bfs_reference(free: np.ndarray, goal: np.ndarray, centre: tuple[int, int]) -> list[int]:
@@ -74,56 +81,86 @@ def test_path_steps_refuse_maps_wider_than_a_word() -> None:
         path_steps(np.ones((1, 4, 65), bool), np.zeros((1, 4, 65), bool), (2, 2))
 
 
+def features(static: torch.Tensor, pos: tuple[int, int], goal: tuple[int, int]) -> torch.Tensor:
+    return path_features(static, torch.tensor([pos], dtype=torch.float32),
+                         torch.tensor([goal], dtype=torch.float32))[0]  # fmt: skip
+
+
 def test_a_wall_makes_the_detour_the_progress() -> None:
-    # Bead at (8, 8); goal at (8, 12) behind a wall in column 10, rows 3..15: the way round
-    # goes over row 2, 6 moves up to (2, 10) and 6 down to the goal, against 4 straight.
+    # Bead at (8, 8), the centre of a 16 x 16 workspace, so the map is the workspace; goal
+    # at (8, 12) behind a wall in column 10, rows 3..15: the way round goes over row 2, 6
+    # moves up to (2, 10) and 6 down to the goal, against 4 straight.
     static = torch.zeros(1, 16, 16)
-    static[0, 3:15, 10] = 1.0
-    static[0, 15, :] = 1.0  # the bottom row closed: the only way round is over the top
-    goal = torch.zeros(1, 16, 16)
-    goal[0, 8, 12] = 1.0
-    f = path_features(static, goal)[0]
+    static[0, 3:16, 10] = 1.0
+    f = features(static, (8, 8), (8, 12))
     assert f.shape == (N_PATH_FEATURES,)
     here = 6 + 6
-    steps = path_steps((static <= 0.5).numpy(), (goal > 0.5).numpy(), (8, 8))[0]
-    assert steps[0] == here
     progress = f[:N_ACTIONS].numpy()
-    np.testing.assert_array_equal(progress, float(here) - steps)
-    up_right = 6  # ACTION_DELTAS[6] == (-1, 1)
+    up_right = 6
     assert tuple(ACTION_DELTAS[up_right]) == (-1, 1)
     assert progress[up_right] == 1.0 and progress[0] == 0.0
-    assert progress[2] == -1.0  # down (towards the closed bottom) loses a move
+    assert progress[2] == -1.0  # down, away from the gap, loses a move
     torch.testing.assert_close(f[N_ACTIONS], torch.tensor(here / 16.0))
     torch.testing.assert_close(f[N_ACTIONS + 1], torch.tensor((here - 4) / 16.0))  # detour
     assert f[N_ACTIONS + 2] == 1.0
     # walled in: out of reach, every move blocked, remaining and detour 0
     static[0, :, 10] = 1.0
-    static[0, 8, 12] = 0.0
-    f = path_features(static, goal)[0]
+    f = features(static, (8, 8), (8, 12))
     assert bool((f[:N_ACTIONS] == BLOCKED_PROGRESS).all())
     assert f[N_ACTIONS:].tolist() == [0.0, 0.0, 0.0]
 
 
-def test_they_commute_with_the_dihedral_symmetries() -> None:
-    # Row 0 and column 0 rotate out of an even grid (transform_grid): keep them occupied,
-    # so the free cells map one to one.
+def test_a_goal_beyond_the_map_and_a_way_it_does_not_show_still_have_a_path() -> None:
+    # Bead at workspace cell (2, 2) of 16 x 16: its map shows workspace rows and columns
+    # -6..9 (map = workspace + 6), so not the goal (13, 13).
+    static = torch.zeros(1, 16, 16)
+    static[0, :6, :] = static[0, :, :6] = 1.0  # outside the workspace: padding
+    f = features(static, (2, 2), (13, 13))
+    # nothing in the way: the straight diagonal, 11 moves, and it is the best move
+    assert f[N_ACTIONS] * 16 == 11 and f[N_ACTIONS + 1] == 0.0
+    assert int(f[:N_ACTIONS].argmax()) == 8 and tuple(ACTION_DELTAS[8]) == (1, 1)
+    # a wall along workspace row 6 across every column the map shows: the way round goes
+    # through column 10, which the map does not show (taken as free)
+    static[0, 12, 6:] = 1.0
+    f = features(static, (2, 2), (13, 13))
+    assert f[N_ACTIONS + 2] == 1.0
+    # 8 moves to (6, 10), the first cell past the wall, and 7 on to the goal
+    assert f[N_ACTIONS] * 16 == 8 + 7 and f[N_ACTIONS + 1] * 16 == 15 - 11
+    # the workspace's border is a wall: a bead walled into its corner has no path
+    static[0, 11, 6:12] = 1.0  # workspace row 5, columns 0..5
+    static[0, 6:12, 11] = 1.0  # workspace column 5, rows 0..5
+    assert features(static, (2, 2), (13, 13))[N_ACTIONS + 2] == 0.0
+
+
+def test_at_the_workspace_centre_the_path_is_the_map_s() -> None:
+    rng = np.random.default_rng(5)
+    static = (rng.random((5, 16, 16)) > 0.7).astype(np.float32)
+    goals = rng.integers(0, 16, (5, 2))
+    free = static <= 0.5
+    free[:, 8, 8] = True
+    goal = np.zeros_like(free)
+    goal[np.arange(5), goals[:, 0], goals[:, 1]] = True
+    pos = torch.full((5, 2), 8.0)
+    f = path_features(torch.from_numpy(static), pos, torch.from_numpy(goals).float())
+    steps = path_steps(free, goal, (8, 8))
+    reach = steps[:, 0] >= 0
+    np.testing.assert_array_equal(f[:, N_ACTIONS + 2].numpy() == 1.0, reach)
+    np.testing.assert_allclose(f[reach, N_ACTIONS].numpy() * 16, steps[reach, 0])
+
+
+def test_path_steps_commute_with_the_dihedral_symmetries() -> None:
+    # An odd grid has an exact centre: every symmetry maps the cells one to one.
     rng = np.random.default_rng(3)
-    static = (rng.random((4, 16, 16)) > 0.75).astype(np.float32)
-    static[:, 0, :] = static[:, :, 0] = 1.0
-    goal = np.zeros((4, 16, 16), np.float32)
-    for i in range(4):
-        goal[i, rng.integers(1, 16), rng.integers(1, 16)] = 1.0
-    base = path_features(torch.from_numpy(static), torch.from_numpy(goal)).numpy()
-    assert (base[:, :N_ACTIONS] == 1.0).any()
+    free = rng.random((4, 15, 15)) > 0.3
+    goal = np.zeros_like(free)
+    goal[np.arange(4), rng.integers(0, 15, 4), rng.integers(0, 15, 4)] = True
+    base = path_steps(free, goal, (7, 7))
+    assert (base > 2).any()
     perms = dihedral_action_permutations()
     for g in range(1, 8):
-        moved = path_features(
-            torch.from_numpy(transform_grid(static, g, fill=1.0)),
-            torch.from_numpy(transform_grid(goal, g)),
-        ).numpy()
-        # action a's feature is action perms[g, a]'s after the symmetry
-        np.testing.assert_array_equal(moved[:, perms[g]], base[:, :N_ACTIONS], err_msg=g)
-        np.testing.assert_allclose(moved[:, N_ACTIONS:], base[:, N_ACTIONS:], err_msg=g)
+        moved = path_steps(transform_grid(free, g), transform_grid(goal, g), (7, 7))
+        # action a's cell is action perms[g, a]'s after the symmetry
+        np.testing.assert_array_equal(moved[:, perms[g]], base, err_msg=g)
 
 
 def test_on_the_env_the_best_moves_follow_a_shortest_path() -> None:
@@ -132,8 +169,9 @@ def test_on_the_env_the_best_moves_follow_a_shortest_path() -> None:
     x = inputs_from_env(observations, infos)
     static = static_occupancy(x["maps"], x["positions"], x["types"], x["mask"],
                               x["safe_distances"])[0]  # fmt: skip
-    f = path_features(static, x["maps"][0, :, 1])
+    f = path_features(static, x["positions"][0], x["goals"][0])
     assert f.shape == (12, N_PATH_FEATURES)
+    assert bool((f[:, N_ACTIONS + 2] == 1.0).all())  # no goal is walled off at the start
     reach = f[:, N_ACTIONS + 2] == 1.0
     assert reach.any()
     # a bead in reach of its goal and not on it has a move that gets nearer by one
@@ -147,8 +185,12 @@ def test_config_validation() -> None:
         IHVINGATConfig(variant="hvin", path_features=True)
     with pytest.raises(ValueError, match="path_features must be a bool"):
         IHVINGATConfig(path_features="yes")  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="at most 64 cells wide"):
-        IHVINGATConfig(grid_shape=(68, 68), path_features=True)
+    with pytest.raises(ValueError, match="at most 32 cells wide"):
+        IHVINGATConfig(grid_shape=(36, 36), path_features=True)
+    model = IHVINGAT(PATHS).eval()
+    inputs = static_scene(3)
+    with pytest.raises(ValueError, match=r"path_features needs goals \(1, 3, 2\), got None"):
+        model(**inputs)
     assert IHVINGATConfig.from_dict(PATHS.to_dict()) == PATHS
     old = SMALL.to_dict()
     del old["path_features"]
@@ -205,7 +247,7 @@ def test_padding_beads_get_no_features_and_change_nothing() -> None:
     padded["mask"][0, 4:] = False
     with torch.no_grad():
         out = model(**padded)
-        alone = model(**{**inputs, **{k: inputs[k][:, :4] for k in
-                                      ("maps", "positions", "types", "mask")}})  # fmt: skip
+        keys = ("maps", "positions", "types", "mask", "goals")
+        alone = model(**{**inputs, **{k: inputs[k][:, :4] for k in keys}})
     assert bool((out[0, 4:] == 0).all())
     torch.testing.assert_close(out[:, :4], alone, rtol=1e-5, atol=1e-5)

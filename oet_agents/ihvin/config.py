@@ -61,10 +61,11 @@ class IHVINGATConfig:
         path_features: Graph variants only: the fusion layer also reads
             :data:`~oet_agents.ihvin.model.N_PATH_FEATURES` numbers per bead from its
             shortest path to the goal around what stays (the static map's occupied cells;
-            :func:`~oet_agents.ihvin.model.path_features`): per move, how much nearer the
-            goal it takes the bead, and the remaining path and its detour. The value
-            iteration sees only as far as its iterations reach; this is the whole path.
-            Not in the paper; off by default. Maps at most 64 cells wide.
+            :func:`~oet_agents.ihvin.model.path_features`, over the whole workspace, to the
+            bead's own goal, ``forward``'s ``goals``): per move, how much nearer the goal
+            it takes the bead, and the remaining path and its detour. The value iteration
+            sees only the map and as far as its iterations reach; this is the whole path.
+            Not in the paper; off by default. Maps at most 32 cells wide.
     """
 
     grid_shape: tuple[int, int] = (32, 32)
@@ -129,9 +130,9 @@ class IHVINGATConfig:
                 "IHVINGATConfig.path_features needs a graph variant (the static map needs "
                 f"the other beads' positions), got variant {self.variant!r}"
             )
-        if self.path_features and self.grid_shape[1] > 64:
+        if self.path_features and self.grid_shape[1] > 32:
             raise ValueError(
-                "IHVINGATConfig.path_features needs maps at most 64 cells wide, got "
+                "IHVINGATConfig.path_features needs maps at most 32 cells wide, got "
                 f"grid_shape {self.grid_shape!r}"
             )
         if not self.beta > 1.0:

@@ -14,7 +14,7 @@ from oet_gym.types import AgentID
 __all__ = ["INPUT_KEYS", "inputs_from_env", "pad_scenes"]
 
 #: The keys of an inputs dict, in :meth:`IHVINGAT.forward`'s argument order.
-INPUT_KEYS = ("maps", "positions", "types", "mask", "safe_distances")
+INPUT_KEYS = ("maps", "positions", "types", "mask", "safe_distances", "goals")
 
 
 def inputs_from_env(
@@ -30,7 +30,8 @@ def inputs_from_env(
     Returns:
         ``maps (1, N, 3, H, W)`` float32, ``positions (1, N, 2)`` float32 cells (row, col),
         ``types (1, N)`` int64, ``mask (1, N)`` bool (all True), ``safe_distances (T, T)``
-        float32 r_s in cells (``snapshot.safe_distances / snapshot.cell_um``).
+        float32 r_s in cells (``snapshot.safe_distances / snapshot.cell_um``), ``goals
+        (1, N, 2)`` float32 goal cells (the observations' ``goal``).
 
     Raises:
         ValueError: if there are no agents, or the infos carry no snapshot.
@@ -44,6 +45,7 @@ def inputs_from_env(
     maps = np.stack([np.asarray(observations[a]["maps"], dtype=np.float32) for a in agents])
     pos = np.stack([np.asarray(observations[a]["position"], dtype=np.float32) for a in agents])
     types = np.array([int(observations[a]["bead_type"]) for a in agents], dtype=np.int64)
+    goals = np.stack([np.asarray(observations[a]["goal"], dtype=np.float32) for a in agents])
     rs = np.asarray(snapshot.safe_distances, dtype=np.float32) / np.float32(snapshot.cell_um)
     return {
         "maps": torch.from_numpy(maps)[None],
@@ -51,6 +53,7 @@ def inputs_from_env(
         "types": torch.from_numpy(types)[None],
         "mask": torch.ones(1, len(agents), dtype=torch.bool),
         "safe_distances": torch.from_numpy(rs),
+        "goals": torch.from_numpy(goals)[None],
     }
 
 
@@ -59,7 +62,7 @@ def pad_scenes(scenes: Sequence[Mapping[str, Tensor]]) -> dict[str, Tensor]:
 
     Scenes with fewer beads are padded with zeros and ``mask = False`` up to the largest
     ``N``; ``safe_distances`` becomes ``(B, T, T)`` (a ``(T, T)`` or ``(1, T, T)`` table per
-    scene).
+    scene); ``goals`` is kept where every scene has them.
 
     Raises:
         ValueError: if ``scenes`` is empty.
@@ -69,7 +72,10 @@ def pad_scenes(scenes: Sequence[Mapping[str, Tensor]]) -> dict[str, Tensor]:
     b = len(scenes)
     n = max(int(s["maps"].shape[1]) for s in scenes)
     out: dict[str, Tensor] = {}
-    for key in ("maps", "positions", "types", "mask"):
+    keys = ["maps", "positions", "types", "mask"]
+    if all("goals" in s for s in scenes):
+        keys.append("goals")
+    for key in keys:
         first = scenes[0][key]
         buf = first.new_zeros((b, n, *first.shape[2:]))
         for i, s in enumerate(scenes):

@@ -536,34 +536,55 @@ def path_steps(free: np.ndarray, goal: np.ndarray, centre: tuple[int, int]) -> n
     return steps
 
 
-def path_features(static: Tensor, goal_map: Tensor) -> Tensor:
+def path_features(static: Tensor, positions: Tensor, goals: Tensor) -> Tensor:
     """``(M, N_PATH_FEATURES)`` static-path features of target-centred maps.
 
-    ``static``: ``(M, H, W)`` occupancy that stays (:func:`static_occupancy`; > 0.5 is
-    occupied); ``goal_map``: ``(M, H, W)``, the goal cell > 0.5. The bead stands at
-    ``(H // 2, W // 2)``. Per bead, from the moves to the goal along the shortest path
-    around what stays (:func:`path_steps`, Chebyshev): for every move ``a`` (in
-    ``oet_gym.actions`` order) how much nearer the goal its cell is than the bead's (-1, 0
-    or 1; 0 for STOP; :data:`BLOCKED_PROGRESS` where the cell is not free or the goal out
-    of reach from it), then the remaining moves and the detour (remaining minus the
-    straight Chebyshev distance), both over the map's side, and 1 if the goal is in reach
-    (else all 0 but the blocked moves). The guided decoding adds a path prior like this
-    to the logits; here the model gets it as an input and learns how to use it. A goal
-    outside the map is projected onto its edge (the observation's rule), so the path is
-    then the one to that edge cell.
+    The shortest path runs on a canvas twice the map's size around the bead, which holds
+    the whole workspace wherever the bead stands: inside the map (the workspace-sized
+    patch around the bead) the cells ``static`` leaves free (:func:`static_occupancy`;
+    > 0.5 is occupied), outside it the rest of the workspace, which the map does not show,
+    taken as free (the optimistic guess of a planner that has not seen a region), and
+    beyond the workspace nothing. The goal is the bead's own (``goals``, workspace cells:
+    the observation's ``goal``), not the map's goal channel, which projects a far goal onto
+    the map's edge. So a goal beyond the map, or a way round through what the map does not
+    show, still has a path.
+
+    Per bead, from the moves to the goal along that path (:func:`path_steps`, Chebyshev):
+    for every move ``a`` (in ``oet_gym.actions`` order) how much nearer the goal its cell is
+    than the bead's (-1, 0 or 1; 0 for STOP; :data:`BLOCKED_PROGRESS` where the cell is not
+    free or the goal out of reach from it), then the remaining moves and the detour
+    (remaining minus the straight Chebyshev distance), both over the map's side, and 1 if
+    the goal is in reach (else all 0 but the blocked moves). The guided decoding adds a
+    path prior like this to the logits; here the model gets it as an input and learns how
+    to use it.
+
+    Args:
+        static: ``(M, H, W)`` maps, the bead at ``(H // 2, W // 2)``; the workspace is
+            ``H × W`` too (``W`` <= 32, so that the canvas fits :func:`path_steps`).
+        positions: ``(M, 2)`` bead cells (row, col) in the workspace.
+        goals: ``(M, 2)`` goal cells in the workspace.
     """
     m, h, w = static.shape
-    r, c = h // 2, w // 2
-    free = static.detach().cpu().numpy() <= 0.5
-    free[:, r, c] = True  # where the bead stands
-    goal = goal_map.detach().cpu().numpy() > 0.5
-    steps = torch.from_numpy(path_steps(free, goal, (r, c))).to(static.device, static.dtype)
+    pos = positions.detach().cpu().round().to(torch.int64).numpy()
+    goal = goals.detach().cpu().round().to(torch.int64).numpy()
+    # canvas cell (y, x) is workspace cell (y - h + row, x - w + col); the bead at (h, w)
+    ys, xs = np.arange(2 * h), np.arange(2 * w)
+    in_rows = (ys[None] >= h - pos[:, :1]) & (ys[None] < 2 * h - pos[:, :1])
+    in_cols = (xs[None] >= w - pos[:, 1:]) & (xs[None] < 2 * w - pos[:, 1:])
+    free = in_rows[:, :, None] & in_cols[:, None, :]
+    r0, c0 = h - h // 2, w - w // 2  # where the map's (0, 0) lies on the canvas
+    free[:, r0 : r0 + h, c0 : c0 + w] &= static.detach().cpu().numpy() <= 0.5
+    free[:, h, w] = True  # where the bead stands
+    target = np.zeros_like(free)
+    gy = np.clip(goal[:, 0] - pos[:, 0] + h, 0, 2 * h - 1)
+    gx = np.clip(goal[:, 1] - pos[:, 1] + w, 0, 2 * w - 1)
+    target[np.arange(m), gy, gx] = True
+    steps = torch.from_numpy(path_steps(free, target, (h, w))).to(static.device, static.dtype)
     here = steps[:, 0]
     reach = here >= 0
     ok = reach[:, None] & (steps >= 0)
     progress = torch.where(ok, here[:, None] - steps, torch.full_like(steps, BLOCKED_PROGRESS))
-    goal_rc = torch.from_numpy(goal.reshape(m, -1).argmax(axis=1)).to(static.device)
-    straight = torch.maximum((goal_rc // w - r).abs(), (goal_rc % w - c).abs()).to(static.dtype)
+    straight = torch.from_numpy(np.abs(goal - pos).max(axis=1)).to(static.device, static.dtype)
     side = float(max(h, w))
     zero = torch.zeros_like(here)
     remaining = torch.where(reach, here / side, zero)
@@ -822,6 +843,7 @@ class IHVINGAT(nn.Module):
         types: Tensor | None = None,
         mask: Tensor | None = None,
         safe_distances: Tensor | None = None,
+        goals: Tensor | None = None,
     ) -> Tensor:
         """Action logits ``(B, N, 9)`` for every bead of every scene, in one pass.
 
@@ -832,6 +854,8 @@ class IHVINGAT(nn.Module):
             mask: ``(B, N)`` bool, True for real beads (default: all real).
             safe_distances: ``(T, T)`` or ``(B, T, T)`` r_s in cells; required by the graph
                 variants.
+            goals: ``(B, N, 2)`` goal cells (row, col); required with
+                ``config.path_features``, else unused.
 
         Returns:
             Logits over :class:`oet_gym.actions.Action`; 0 for padding beads.
@@ -845,9 +869,9 @@ class IHVINGAT(nn.Module):
         afterwards (OpenMP's wait policy), where the second chunk of beads has to run.
         """
         if not self._compiled():
-            return self._forward(maps, positions, types, mask, safe_distances, threads=1)
+            return self._forward(maps, positions, types, mask, safe_distances, goals, threads=1)
         with _IntraOpThreads(1) as threads:
-            return self._forward(maps, positions, types, mask, safe_distances, threads)
+            return self._forward(maps, positions, types, mask, safe_distances, goals, threads)
 
     def _forward(
         self,
@@ -856,6 +880,7 @@ class IHVINGAT(nn.Module):
         types: Tensor | None,
         mask: Tensor | None,
         safe_distances: Tensor | None,
+        goals: Tensor | None,
         threads: int,
     ) -> Tensor:
         c = self.config
@@ -897,7 +922,10 @@ class IHVINGAT(nn.Module):
         if c.static_map or c.path_features:
             static = static_occupancy(maps, pos, types, mask, safe_distances)
             if c.path_features:
-                extra = path_features(static[mask], maps[:, :, 1][mask])
+                if goals is None or tuple(goals.shape) != (b, n, 2):
+                    got = None if goals is None else tuple(goals.shape)
+                    raise ValueError(f"path_features needs goals ({b}, {n}, 2), got {got}")
+                extra = path_features(static[mask], positions[mask], goals[mask])
             if c.static_map:
                 maps = torch.cat([maps, static[:, :, None]], dim=2)
         feats = self.node_features(maps[mask], threads, extra)

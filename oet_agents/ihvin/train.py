@@ -223,6 +223,7 @@ class Scene:
     actions: np.ndarray  # (A,) int64
     rs: np.ndarray  # (T, T) float32 r_s in cells
     map_shape: tuple[int, int, int] | None = None  # set while ``maps`` is bit-packed
+    goals: np.ndarray | None = None  # (A, 2) float32 goal cells (row, col), if known
 
     def packed(self) -> Scene:
         """The scene with its binary maps bit-packed (no-op when packed already)."""
@@ -264,6 +265,7 @@ def load_scenes(root: str | Path, split: str, limit: int | None = None) -> list[
                     types=step["bead_type"],
                     actions=step["action"],
                     rs=np.asarray(step["rs_cells"], dtype=np.float32),
+                    goals=np.asarray(step["goal"], dtype=np.float32),
                 ).packed()
             )
             if limit is not None and len(scenes) >= limit:
@@ -298,8 +300,11 @@ def augment_scene(scene: Scene, g: int) -> Scene:
     centre = np.array([(h - 1) / 2, (w - 1) / 2])
     mat = DIHEDRAL_MATRICES[g].astype(np.float64)
     positions = ((scene.positions - centre) @ mat.T + centre).astype(np.float32)
+    goals = None
+    if scene.goals is not None:
+        goals = ((scene.goals - centre) @ mat.T + centre).astype(np.float32)
     actions = dihedral_action_permutations()[g][scene.actions]
-    return Scene(maps, positions, scene.types, actions, scene.rs)
+    return Scene(maps, positions, scene.types, actions, scene.rs, goals=goals)
 
 
 def collate(scenes: Sequence[Scene]) -> tuple[dict[str, Tensor], Tensor]:
@@ -327,6 +332,11 @@ def collate(scenes: Sequence[Scene]) -> tuple[dict[str, Tensor], Tensor]:
         "mask": mask,
         "safe_distances": rs,
     }
+    if all(s.goals is not None for s in scenes):
+        goals = torch.zeros(b, n, 2)
+        for i, s in enumerate(scenes):
+            goals[i, : len(s.actions)] = torch.from_numpy(np.asarray(s.goals, dtype=np.float32))
+        inputs["goals"] = goals
     return inputs, labels
 
 
@@ -626,6 +636,7 @@ def step_scene(
         types=np.array([int(observations[a]["bead_type"]) for a in active]),
         actions=np.array([int(labels[a]) for a in active]),
         rs=np.asarray(snapshot.safe_distances / snapshot.cell_um, dtype=np.float32),
+        goals=np.stack([observations[a]["goal"] for a in active]).astype(np.float32),
     ).packed()
 
 
