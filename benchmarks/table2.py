@@ -158,6 +158,7 @@ def forward_times(
             "positions": torch.rand(1, n, 2, generator=gen) * h,
             "types": torch.randint(0, eager.config.n_types, (1, n), generator=gen),
             "safe_distances": torch.full((eager.config.n_types,) * 2, 3.0),
+            "goals": torch.randint(0, h, (1, n, 2), generator=gen).float(),  # path features
         }
         times: dict[str, list[float]] = {name: [] for name, _, _ in modes}
         with torch.inference_mode():
