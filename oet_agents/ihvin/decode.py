@@ -435,16 +435,20 @@ def path_prior(
     if not np.all(weights >= 0):
         raise ValueError(f"path_prior: arrival_cost must be >= 0, got {arrival_cost!r}")
     arrivals = weights > 0
+    costs = {t: graph.move_costs(wait_cost) for t, (graph, _) in per_type.items()}
+    moves = np.zeros(out.shape, dtype=bool)  # the moves with a finite score
     for k in range(n):
         graph, fields = per_type[int(types[k])]
         dist, descent = fields[int(goals[k])]
-        v = graph.nbr[int(cells[k])]
-        ok = (v >= 0) & np.isfinite(logits[k]) & np.isfinite(dist[np.maximum(v, 0)])
-        out[k, ok] = -(dist[v[ok]] + graph.move_costs(wait_cost)[ok])
-        nxt_cells[k, ok] = np.stack(np.divmod(v[ok], w), axis=1)
         u = int(cells[k])
+        v = graph.nbr[u]
+        ok = (v >= 0) & np.isfinite(logits[k]) & np.isfinite(dist[np.maximum(v, 0)])
+        out[k, ok] = -(dist[v[ok]] + costs[int(types[k])][ok])
+        moves[k] = ok
         remaining[k] = dist[u]
         paths.append(_descend(dist, descent, u) if yield_cost > 0 or arrivals.any() else [])
+    # graph.nbr follows ACTION_DELTAS: a move's cell is the bead's plus its delta
+    nxt_cells = np.where(moves[:, :, None], nxt_cells + ACTION_DELTAS[None], nxt_cells)
     arrive = np.all(nxt_cells == snapshot.goals[rows][:, None, :], axis=2)  # (n, 9)
     if arrivals.any() and n > 1:
         out -= weights[:, None] * _arrival_costs(
@@ -469,16 +473,19 @@ def path_prior(
     # against the paths' first ``horizon`` cells, the arriving moves against the rest.
     # Squared distances in whole cells, so the test is exact integer arithmetic.
     first = np.flatnonzero(order < horizon)
-    gap = nxt_cells[:, :, None, :] - path_rc[first][None, None]  # (n, 9, H, 2)
-    near = (gap**2).sum(axis=3) < reach2[:, first][:, None, :]
+    d_row = nxt_cells[:, :, 0, None] - path_rc[first, 0]  # (n, 9, H)
+    d_col = nxt_cells[:, :, 1, None] - path_rc[first, 1]
+    near = d_row * d_row + d_col * d_col < reach2[:, first][:, None, :]
     near &= ahead[:, first][:, None, :]
     bead, move, col = np.nonzero(near)
     hits[bead, move, owner[first][col]] = True
     later = np.flatnonzero(order >= horizon)
     bead, move = np.nonzero(arrive)
     if later.size and bead.size:
-        gap = nxt_cells[bead, move][:, None, :] - path_rc[later][None]  # (A, R, 2)
-        near = ((gap**2).sum(axis=2) < reach2[bead][:, later]) & ahead[bead][:, later]
+        ends = nxt_cells[bead, move]  # (A, 2)
+        d_row = ends[:, 0, None] - path_rc[later, 0]  # (A, R)
+        d_col = ends[:, 1, None] - path_rc[later, 1]
+        near = (d_row * d_row + d_col * d_col < reach2[bead][:, later]) & ahead[bead][:, later]
         pair, col = np.nonzero(near)
         hits[bead[pair], move[pair], owner[later][col]] = True
     return out - yield_cost * hits.sum(axis=2)
