@@ -505,9 +505,10 @@ def test_the_sampled_checkpoint_ships_with_its_card_and_replays_a_seed():
 
     sampled = make_policy("ihvin-gat-sampled")
     assert isinstance(sampled, IHVINGATPolicy) and sampled.decode == "sample"
-    # the shipped model's architecture, with the static map (IHVINGATConfig.static_map)
+    # the shipped model's architecture, with the static map and the path features
     shipped = make_policy("ihvin-gat").model.config
-    assert sampled.model.config == dataclasses.replace(shipped, static_map=True)
+    expect = dataclasses.replace(shipped, static_map=True, path_features=True)
+    assert sampled.model.config == expect
     card = shipped_model_card(SHIPPED_SAMPLED)
     digest = hashlib.sha256(shipped_checkpoint(SHIPPED_SAMPLED).read_bytes()).hexdigest()
     assert card["sha256"] == digest and card["checkpoint"] == SHIPPED_SAMPLED

@@ -64,8 +64,9 @@ GUIDED: dict[str, float | bool | int] = {
 #: trained on the expert's actions, for the argmax, safe and guided decodings and the shield.
 SHIPPED = "ihvin-gat-18.pt"
 #: The second shipped checkpoint: the first fine-tuned with the joint-conflict loss on the
-#: states of its own sampled policy, for ``decode="sample"`` (``make_policy(
-#: "ihvin-gat-sampled")``; docs/ihvin_gat.md, *The sampled raw policy*).
+#: states of its own sampled policy, with the static map and the path features, for
+#: ``decode="sample"`` (``make_policy("ihvin-gat-sampled")``; docs/ihvin_gat.md, *The
+#: sampled raw policy*).
 SHIPPED_SAMPLED = "ihvin-gat-18-sampled.pt"
 
 
