@@ -21,6 +21,7 @@ from oet_agents.ihvin.model import (
 from oet_gym.actions import ACTION_DELTAS, N_ACTIONS, dihedral_action_permutations, transform_grid
 from oet_gym.envs.parallel import parallel_env
 from tests.test_ihvin_model import SMALL
+from tests.test_ihvin_static_map import assert_compiled_equals_eager
 from tests.test_ihvin_static_map import scene as static_scene
 
 PATHS = dataclasses.replace(SMALL, path_features=True)
@@ -229,14 +230,7 @@ def test_compiled_and_eager_agree_and_nothing_is_nan(n: int) -> None:
     model = IHVINGAT(dataclasses.replace(PATHS, static_map=True)).eval()
     with torch.no_grad():
         model.fusion.weight[:, -N_PATH_FEATURES:] += 0.3
-    inputs = scene(n, seed=n)
-    with torch.no_grad():
-        eager = model(**inputs)
-        assert model.compile_for_inference()
-        fast = model(**inputs)
-    assert eager.shape == (1, n, N_ACTIONS)
-    assert torch.isfinite(eager).all()
-    torch.testing.assert_close(fast, eager, rtol=1e-4, atol=1e-4)
+    assert_compiled_equals_eager(model, scene(n, seed=n))
 
 
 def test_padding_beads_get_no_features_and_change_nothing() -> None:

@@ -192,7 +192,12 @@ def test_a_checkpoint_without_it_starts_a_model_with_it_unchanged(tmp_path) -> N
 def test_compiled_and_eager_agree_and_nothing_is_nan(n: int) -> None:
     torch.manual_seed(n)
     model = IHVINGAT(dataclasses.replace(SMALL, static_map=True)).eval()
-    inputs = scene(n, seed=n)
+    assert_compiled_equals_eager(model, scene(n, seed=n))
+
+
+def assert_compiled_equals_eager(model: IHVINGAT, inputs: dict[str, torch.Tensor]) -> None:
+    """The compiled model's logits equal the eager ones, finite, one row per bead."""
+    n = int(inputs["maps"].shape[1])
     with torch.no_grad():
         eager = model(**inputs)
         assert model.compile_for_inference()
