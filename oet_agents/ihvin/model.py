@@ -513,10 +513,11 @@ def path_steps(free: np.ndarray, goal: np.ndarray, centre: tuple[int, int]) -> n
     rr = centre[0] + ACTION_DELTAS[:, 0]
     cc = centre[1] + ACTION_DELTAS[:, 1]
     inside = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
-    rr, cc = np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1).astype(np.uint64)
+    rr, cc = np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1)
+    bit = cc.astype(np.uint64)  # each cell's bit in its row's word
     # the cells that can still be reached: free ones inside the map
-    open_ = free[:, rr, cc.astype(np.int64)] & inside[None, :]
-    steps = np.where(((reached[:, rr] >> cc) & one).astype(bool) & open_, 0, -1)
+    open_ = free[:, rr, cc] & inside[None, :]
+    steps = np.where(((reached[:, rr] >> bit) & one).astype(bool) & open_, 0, -1)
     todo = open_ & (steps < 0)
     grown = np.empty_like(reached)
     for k in range(1, h * w + 1):
@@ -530,7 +531,7 @@ def path_steps(free: np.ndarray, goal: np.ndarray, centre: tuple[int, int]) -> n
         if np.array_equal(grown, reached):
             break
         reached, grown = grown, reached
-        hit = ((reached[:, rr] >> cc) & one).astype(bool) & todo
+        hit = ((reached[:, rr] >> bit) & one).astype(bool) & todo
         steps[hit] = k
         todo &= ~hit
     return steps
