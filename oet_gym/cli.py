@@ -478,6 +478,7 @@ def _train(args: argparse.Namespace) -> int:
             val_scenes=args.val_scenes,
             model=model,
             init=args.init,
+            init_buffers=tuple(args.init_buffer or ()),
             lr_schedule=args.lr_schedule,
             lr_min=args.lr_min,
             targets=args.targets,
@@ -576,6 +577,13 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         metavar="PT",
         help="start from this model file (a best.pt or shipped checkpoint) instead of a "
         "fresh initialisation",
+    )
+    tr.add_argument(
+        "--init-buffer",
+        action="append",
+        default=None,
+        metavar="LAST_PT",
+        help="start the DAgger buffer with that of an earlier run's last.pt (repeatable)",
     )
     tr.add_argument(
         "--lr-schedule",

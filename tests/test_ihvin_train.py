@@ -198,6 +198,12 @@ def test_cli_train(data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert objective == ("safe-ties", 0.5, True) and saved["rollout_decode"] == "sample"
     assert main([*args[:6], "2", *args[7:], "--resume"]) == 0
     assert IHVINGATPolicy.load(out / "best.pt").model.config.grid_shape == (16, 16)
+    # --init-buffer (repeatable) reaches the config
+    later = [*args[:4], str(tmp_path / "later"), *args[5:]]
+    later += ["--init-buffer", str(out / "last.pt"), "--init-buffer", str(out / "last.pt")]
+    assert main(later) == 0
+    saved = torch.load(tmp_path / "later" / "last.pt", weights_only=False)["config"]
+    assert saved["init_buffers"] == (str(out / "last.pt"),) * 2
     assert main(["train", "--data", str(tmp_path / "none"), "--out", str(out), "--quiet"]) == 2
     assert "no manifest" in capsys.readouterr().err
 
@@ -477,3 +483,48 @@ def test_sampled_dagger_rollouts_are_seeded_and_leave_the_greedy_path(data: Path
     )
     with pytest.raises(TrainError, match="rollout_decode 'beam'"):
         TrainConfig(data=str(data), out="x", rollout_decode="beam")
+
+
+def test_init_buffers_carry_earlier_dagger_states_and_bad_ones_are_named(
+    data: Path, tmp_path: Path
+) -> None:
+    kwargs = {"epochs": 1, "val_cases": 0, "dagger_rounds": 1, "dagger_cases": 1}
+    first = train(_config(data, tmp_path / "a", **kwargs))
+    earlier_pt = str(tmp_path / "a" / "last.pt")
+    earlier = torch.load(earlier_pt, weights_only=False)["buffer"]
+    assert first.history[0]["dagger_scenes"] == len(earlier) > 0
+    # The next stage starts its buffer with the earlier one and adds its own round.
+    second = train(_config(data, tmp_path / "b", seed=1, init_buffers=[earlier_pt], **kwargs))
+    buffer = torch.load(tmp_path / "b" / "last.pt", weights_only=False)["buffer"]
+    assert len(buffer) == len(earlier) + second.history[0]["dagger_scenes"]
+    assert all(
+        np.array_equal(x["actions"], y["actions"]) for x, y in zip(buffer, earlier, strict=False)
+    )
+    # Its epochs train on the data set plus the carried scenes.
+    plain = train(_config(data, tmp_path / "c", seed=1, **kwargs))
+    assert second.history[0]["scenes"] == plain.history[0]["scenes"] + len(earlier)
+    # A resumed run keeps its state's buffer and does not read the files again.
+    (tmp_path / "a" / "last.pt").unlink()
+    more = train(
+        _config(data, tmp_path / "b", seed=1, init_buffers=[earlier_pt], **{**kwargs, "epochs": 2}),
+        resume=True,
+    )
+    assert more.history[1]["scenes"] == plain.history[0]["scenes"] + len(buffer)
+    # Bad files are named: missing, a model file (no buffer), truncated.
+    cut = tmp_path / "cut.pt"
+    cut.write_bytes((tmp_path / "b" / "last.pt").read_bytes()[:1000])
+    for bad, message in (
+        (earlier_pt, "not a readable training state"),
+        (str(tmp_path / "b" / "best.pt"), "not a training state"),
+        (str(cut), "not a readable training state"),
+    ):
+        with pytest.raises(TrainError, match=f"--init-buffer {bad}: {message}"):
+            train(_config(data, tmp_path / "d", init_buffers=[bad], **kwargs))
+    # Scenes without goals cannot feed a model with path features.
+    state = torch.load(tmp_path / "b" / "last.pt", weights_only=False)
+    state["buffer"] = [{**d, "goals": None} for d in state["buffer"]]
+    torch.save(state, tmp_path / "nogoals.pt")
+    paths = dict(SMALL, path_features=True)
+    with pytest.raises(TrainError, match="buffer scene 0 has no goals"):
+        train(_config(data, tmp_path / "d", model=paths,
+                      init_buffers=[str(tmp_path / "nogoals.pt")], **kwargs))  # fmt: skip

@@ -121,6 +121,11 @@ class TrainConfig:
             that differs), except in :data:`INIT_FREE_FIELDS`, which change no weight: a
             model trained with 8 fine value-iteration steps can be fine-tuned with 16.
             Fine-tuning and continuing a stopped run with a new schedule.
+        init_buffers: ``last.pt`` files of earlier runs whose DAgger buffers start this
+            run's (DAgger's aggregation across stages: the states that earlier policies
+            visited, relabelled by the expert, stay in the training set). They join this
+            run's buffer, so its ``last.pt`` holds them too and a later stage needs only
+            this run's. Read once, at the start; a resumed run has them in its own state.
         lr_schedule: ``"constant"`` (``lr`` throughout) or ``"cosine"`` (``lr`` decays along
             a half cosine to ``lr_min`` over the ``epochs`` epochs, updated every batch).
         lr_min: The final learning rate of the cosine schedule.
@@ -163,6 +168,7 @@ class TrainConfig:
     val_scenes: int | None = None
     model: dict[str, Any] = field(default_factory=dict)
     init: str | None = None
+    init_buffers: tuple[str, ...] = ()
     lr_schedule: str = "constant"
     lr_min: float = 0.0
     targets: str = "expert"
@@ -190,6 +196,7 @@ class TrainConfig:
         if self.rollout_decode not in ROLLOUT_DECODES:
             raise TrainError(f"rollout_decode {self.rollout_decode!r}: expected one of "
                              f"{', '.join(ROLLOUT_DECODES)}")  # fmt: skip
+        self.init_buffers = tuple(str(p) for p in self.init_buffers)
         if not (0 <= self.lr_min <= self.lr):
             raise TrainError(f"lr_min {self.lr_min!r}: expected 0 <= lr_min <= lr ({self.lr})")
 
@@ -721,6 +728,42 @@ def _init_model(path: str, config: IHVINGATConfig) -> IHVINGAT:
         raise TrainError(f"--init {path}: {err}") from err
 
 
+def load_buffer(path: str, map_shape: tuple[int, int], n_types: int,
+                need_goals: bool) -> list[Scene]:  # fmt: skip
+    """The DAgger buffer of a training state ``path`` (``TrainConfig.init_buffers``).
+
+    Raises:
+        TrainError: naming ``path`` if it is not a readable training state, or its scenes
+            do not fit the data set (map size, bead types) or lack the goals that a model
+            with ``path_features`` needs.
+    """
+    where = f"--init-buffer {path}"
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # torch raises many kinds for a truncated or foreign file
+        raise TrainError(f"{where}: not a readable training state ({err})") from err
+    if not isinstance(state, dict) or not isinstance(state.get("buffer"), list):
+        raise TrainError(f"{where}: not a training state (an `oet train` last.pt with a "
+                         "DAgger buffer)")  # fmt: skip
+    scenes: list[Scene] = []
+    for i, d in enumerate(state["buffer"]):
+        try:
+            scene = Scene(**d)
+        except TypeError as err:
+            raise TrainError(f"{where}: buffer scene {i} is not a scene ({err})") from err
+        shape = scene.map_shape[1:] if scene.map_shape is not None else scene.maps.shape[-2:]
+        if tuple(shape) != tuple(map_shape) or scene.rs.shape != (n_types, n_types):
+            raise TrainError(
+                f"{where}: buffer scene {i} has {tuple(shape)} maps and {scene.rs.shape[0]} "
+                f"bead types; the data set has {tuple(map_shape)} and {n_types}"
+            )
+        if need_goals and scene.goals is None:
+            raise TrainError(f"{where}: buffer scene {i} has no goals, which a model with "
+                             "path_features needs")  # fmt: skip
+        scenes.append(scene)
+    return scenes
+
+
 def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
     """Train (or, with ``resume``, continue from ``out/last.pt``) and return the model.
 
@@ -785,6 +828,10 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
         torch.set_rng_state(state["torch_rng"])
         history, best, start = state["history"], state["best"], state["epoch"]
         buffer = [Scene(**d) for d in state["buffer"]]
+    else:
+        for path in config.init_buffers:
+            buffer.extend(load_buffer(path, (h, w), model.config.n_types,
+                                      model.config.path_features))  # fmt: skip
 
     perms = 8 if config.augment else 1
     objective = (config.targets, config.unsafe_weight, config.mask_logits,
