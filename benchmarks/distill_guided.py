@@ -129,6 +129,8 @@ def main() -> None:
                         help="the raw decoding of the rollouts after training")  # fmt: skip
     parser.add_argument("--temperature", type=float, default=1.0,
                         help="with --decode sample: the softmax temperature")  # fmt: skip
+    parser.add_argument("--min-prob", type=float, default=0.0,
+                        help="with --decode sample: draw only among moves this likely")  # fmt: skip
     parser.add_argument("--eval-beads", default="13,19,25",
                         help="bead counts of the rollouts, comma-separated")  # fmt: skip
     parser.add_argument("--no-shipped", action="store_true",
@@ -138,6 +140,8 @@ def main() -> None:
     options = {"decode": args.decode}
     if args.decode == "sample":
         options["temperature"] = args.temperature
+        if args.min_prob > 0:
+            options["min_prob"] = args.min_prob
     if args.eval_only is not None:
         evaluate_models(args.eval_only, args.eval_episodes, options, beads, not args.no_shipped)
         return

@@ -217,6 +217,9 @@ def test_bad_decode_arguments_name_the_problem():
         ({"decode": "safe", "arrival_cost": 1.0}, "arrival_cost needs path_prior"),
         ({"decode": "sample", "temperature": 0.0}, "temperature"),
         ({"decode": "sample", "temperature": float("nan")}, "temperature"),
+        ({"decode": "sample", "min_prob": 1.0}, "min_prob"),
+        ({"decode": "sample", "min_prob": -0.1}, "min_prob"),
+        ({"min_prob": 0.1}, "min_prob needs decode='sample'"),
     ]:
         with pytest.raises(ValueError, match=name):
             IHVINGATPolicy(model, **kwargs)
@@ -705,6 +708,41 @@ def test_sampling_draws_allowed_moves_with_the_softmax_frequencies():
     assert np.abs(counts / draws - probs).max() < 0.07, (counts / draws - probs).round(3)
     assert (counts > 0).sum() > len(agents)  # not one move per bead: it does sample
     assert policy.stats()["actions_total"] == len(agents)  # one act since the last reset
+
+
+def test_min_prob_sampling_draws_only_the_likely_moves_renormalised():
+    import torch
+
+    from oet_agents.ihvin.inputs import inputs_from_env
+
+    model, observations, infos = _sampling_state()
+    agents = list(observations)
+    with torch.no_grad():
+        logits = model(**inputs_from_env(observations, infos))[0].double()
+    masks = np.stack([np.asarray(infos[a]["action_mask"], bool) for a in agents])
+    masks[:, 0] = True
+    logits[~torch.from_numpy(masks)] = -np.inf
+    probs = torch.softmax(logits, dim=-1).numpy()
+    cut = float(np.quantile(probs[masks], 0.6))  # cuts some allowed moves of some beads
+    keep = (probs >= cut) | (probs == probs.max(axis=1, keepdims=True))
+    assert (masks & ~keep).any()
+    expected = np.where(keep, probs, 0.0)
+    expected /= expected.sum(axis=1, keepdims=True)
+    policy = IHVINGATPolicy(model, jit=False, decode="sample", min_prob=cut)
+    counts = np.zeros_like(probs)
+    draws = 600
+    for seed in range(draws):
+        policy.reset(seed=seed)
+        actions = policy.act(observations, infos)
+        for k, a in enumerate(agents):
+            counts[k, actions[a]] += 1
+    assert (counts[~keep] == 0).all()  # never a cut move
+    assert np.abs(counts / draws - expected).max() < 0.07, (counts / draws - expected).round(3)
+    # above every probability but the largest: the argmax
+    greedy = IHVINGATPolicy(model, jit=False).act(observations, infos)
+    top = IHVINGATPolicy(model, jit=False, decode="sample", min_prob=0.999)
+    top.reset(seed=0)
+    assert top.act(observations, infos) == greedy
 
 
 def test_sampling_is_seeded_and_tends_to_the_argmax_when_cold():

@@ -116,6 +116,7 @@ class IHVINGATPolicy:
         give_way: int = 0,
         arrival_cost: float = 0.0,
         temperature: float = 1.0,
+        min_prob: float = 0.0,
         prior_thread: bool = True,
     ) -> None:
         """Wrap ``model`` (put in eval mode; it is not copied).
@@ -182,6 +183,11 @@ class IHVINGATPolicy:
                 does not wait for them any longer; 0: not counted.
             temperature: With ``decode="sample"``: the softmax temperature (1: the model's
                 own distribution; towards 0: the argmax).
+            min_prob: With ``decode="sample"``: draw only among the moves whose
+                probability (masked softmax at ``temperature``) is at least ``min_prob``
+                (renormalised; the most likely move always stays): the rare draws that
+                put a bead next to another are cut, the choice among likely moves stays
+                random (0: the full distribution).
             prior_thread: With ``path_prior``: compute the path prior on a second thread
                 while the model runs (it needs only the action mask; the same actions
                 either way, and on two cores the step's decision is shorter); False: after
@@ -204,8 +210,7 @@ class IHVINGATPolicy:
         for name, value in numbers.items():
             if not value >= 0:
                 raise ValueError(f"IHVINGATPolicy: {name} must be >= 0, got {value!r}")
-        if not temperature > 0:
-            raise ValueError(f"IHVINGATPolicy: temperature must be > 0, got {temperature!r}")
+        _check_sampling(decode, temperature, min_prob)
         if stall_patience is not None and (
             not isinstance(stall_patience, int) or stall_patience < 1
         ):
@@ -248,6 +253,7 @@ class IHVINGATPolicy:
         self.give_way = int(give_way)
         self.arrival_cost = float(arrival_cost)
         self.temperature = float(temperature)
+        self.min_prob = float(min_prob)
         self.prior_thread = bool(prior_thread)
         self.reset()
 
@@ -440,7 +446,13 @@ class IHVINGATPolicy:
         chosen = greedy
         if self.decode == "sample":  # Gumbel-max: a draw from softmax(logits / T)
             noise = self._rng.gumbel(size=tuple(logits.shape))
-            drawn = (logits.numpy().astype(np.float64) / self.temperature + noise).argmax(axis=1)
+            scaled = logits.numpy().astype(np.float64) / self.temperature
+            if self.min_prob > 0:  # cut the unlikely moves; the most likely one stays
+                top = scaled.max(axis=1, keepdims=True)
+                p = np.exp(scaled - top)
+                p /= p.sum(axis=1, keepdims=True)
+                scaled = np.where((p >= self.min_prob) | (scaled == top), scaled, -np.inf)
+            drawn = (scaled + noise).argmax(axis=1)
             chosen = dict(zip(active, drawn.tolist(), strict=True))
         elif self.decode == "safe":
             assert prepared is not None
@@ -449,6 +461,15 @@ class IHVINGATPolicy:
         self.actions_replaced += sum(chosen[a] != greedy[a] for a in active)
         actions.update({a: int(v) for a, v in chosen.items()})
         return actions
+
+
+def _check_sampling(decode: str, temperature: float, min_prob: float) -> None:
+    if not temperature > 0:
+        raise ValueError(f"IHVINGATPolicy: temperature must be > 0, got {temperature!r}")
+    if not 0 <= min_prob < 1:
+        raise ValueError(f"IHVINGATPolicy: min_prob must be in [0, 1), got {min_prob!r}")
+    if min_prob > 0 and decode != "sample":
+        raise ValueError(f"IHVINGATPolicy: min_prob needs decode='sample', got decode={decode!r}")
 
 
 _PRIOR_POOL: tuple[int, ThreadPoolExecutor] | None = None
