@@ -486,6 +486,7 @@ def _train(args: argparse.Namespace) -> int:
             mask_logits=args.mask_logits,
             conflict_weight=args.conflict_weight,
             rollout_decode=args.rollout_decode,
+            rollout_min_prob=args.rollout_min_prob,
             progress=not args.quiet,
         )
     except TrainError as exc:
@@ -621,6 +622,14 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         default="argmax",
         help="the raw policy of the validation and DAgger rollouts: argmax (default) or "
         "sample (each bead draws its move from its masked softmax)",
+    )
+    tr.add_argument(
+        "--rollout-min-prob",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="with --rollout-decode sample: the rollouts draw only among moves at least "
+        "this likely (default 0: all)",
     )
     tr.add_argument(
         "--mask-logits",

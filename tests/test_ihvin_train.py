@@ -190,12 +190,13 @@ def test_cli_train(data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str
     args = ["train", "--data", str(data), "--out", str(out), "--epochs", "1"]
     args += ["--batch-size", "16", "--val-cases", "1", "--quiet", "--model", json.dumps(SMALL)]
     args += ["--targets", "safe-ties", "--unsafe-weight", "0.5", "--mask-logits"]
-    args += ["--rollout-decode", "sample"]
+    args += ["--rollout-decode", "sample", "--rollout-min-prob", "0.05"]
     assert main(args) == 0
     assert "best epoch 1" in capsys.readouterr().out
     saved = torch.load(out / "last.pt", weights_only=False)["config"]
     objective = (saved["targets"], saved["unsafe_weight"], saved["mask_logits"])
     assert objective == ("safe-ties", 0.5, True) and saved["rollout_decode"] == "sample"
+    assert saved["rollout_min_prob"] == 0.05
     assert main([*args[:6], "2", *args[7:], "--resume"]) == 0
     assert IHVINGATPolicy.load(out / "best.pt").model.config.grid_shape == (16, 16)
     # --init-buffer (repeatable) reaches the config
@@ -481,8 +482,16 @@ def test_sampled_dagger_rollouts_are_seeded_and_leave_the_greedy_path(data: Path
         a.shape != b.shape or not np.array_equal(a, b)
         for a, b in zip(sampled[1:], greedy[1:], strict=False)
     )
+    # Cutting every move but the most likely one: the greedy rollout's states.
+    cut = dagger_scenes(model, spec, 0, 0, 1, "ecbs", time_limit_s=0.5, max_steps=6,
+                        decode="sample", min_prob=0.999)  # fmt: skip
+    assert [s.unpacked().positions.tolist() for s in cut] == [p.tolist() for p in greedy]
     with pytest.raises(TrainError, match="rollout_decode 'beam'"):
         TrainConfig(data=str(data), out="x", rollout_decode="beam")
+    with pytest.raises(TrainError, match=r"rollout_min_prob 0\.1 needs rollout_decode 'sample'"):
+        TrainConfig(data=str(data), out="x", rollout_min_prob=0.1)
+    with pytest.raises(TrainError, match=r"rollout_min_prob 1\.0: expected a number in \[0, 1\)"):
+        TrainConfig(data=str(data), out="x", rollout_decode="sample", rollout_min_prob=1.0)
 
 
 def test_init_buffers_carry_earlier_dagger_states_and_bad_ones_are_named(

@@ -147,6 +147,9 @@ class TrainConfig:
         rollout_decode: The raw policy that the validation and DAgger rollouts run:
             ``"argmax"`` or ``"sample"`` (each bead draws its move from its masked softmax,
             seeded by the case; the policy the conflict loss's expectation is about).
+        rollout_min_prob: With ``rollout_decode="sample"``: the rollouts draw only among
+            the moves at least this likely (``IHVINGATPolicy(min_prob=...)``), so that the
+            DAgger states are those of the policy run with that cut (0: none).
         progress: Show tqdm progress bars.
     """
 
@@ -176,6 +179,7 @@ class TrainConfig:
     mask_logits: bool = False
     conflict_weight: float = 0.0
     rollout_decode: str = "argmax"
+    rollout_min_prob: float = 0.0
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -197,6 +201,12 @@ class TrainConfig:
             raise TrainError(f"rollout_decode {self.rollout_decode!r}: expected one of "
                              f"{', '.join(ROLLOUT_DECODES)}")  # fmt: skip
         self.init_buffers = tuple(str(p) for p in self.init_buffers)
+        if not 0 <= self.rollout_min_prob < 1:
+            raise TrainError(f"rollout_min_prob {self.rollout_min_prob!r}: expected a number "
+                             "in [0, 1)")  # fmt: skip
+        if self.rollout_min_prob > 0 and self.rollout_decode != "sample":
+            raise TrainError(f"rollout_min_prob {self.rollout_min_prob!r} needs "
+                             f"rollout_decode 'sample', got {self.rollout_decode!r}")  # fmt: skip
         if not (0 <= self.lr_min <= self.lr):
             raise TrainError(f"lr_min {self.lr_min!r}: expected 0 <= lr_min <= lr ({self.lr})")
 
@@ -608,10 +618,12 @@ def _case(spec: Any, seq: np.random.SeedSequence) -> tuple[dict[str, Any], int]:
     return config, _reset_seed(seq)
 
 
-def validation_success(model: IHVINGAT, spec: Any, n_cases: int, decode: str = "argmax") -> float:
+def validation_success(model: IHVINGAT, spec: Any, n_cases: int, decode: str = "argmax",
+                       min_prob: float = 0.0) -> float:  # fmt: skip
     """Fraction of the first ``n_cases`` validation cases the raw policy solves.
 
-    ``decode``: ``"argmax"`` (greedy) or ``"sample"`` (seeded by each case).
+    ``decode``: ``"argmax"`` (greedy) or ``"sample"`` (seeded by each case; ``min_prob``:
+    :class:`IHVINGATPolicy`'s).
     """
     import oet_gym
     from oet_agents import run_episode
@@ -619,7 +631,7 @@ def validation_success(model: IHVINGAT, spec: Any, n_cases: int, decode: str = "
 
     if n_cases <= 0:
         return math.nan
-    policy = IHVINGATPolicy(model, decode=decode)
+    policy = IHVINGATPolicy(model, decode=decode, min_prob=min_prob)
     wins = 0
     for i in range(n_cases):
         config, reset_seed = _case(spec, case_seed(spec.seed, "val", i))
@@ -649,17 +661,18 @@ def step_scene(
 
 def dagger_scenes(model: IHVINGAT, spec: Any, seed: int, rnd: int, n_cases: int,
                   expert_name: str, time_limit_s: float | None = None,
-                  max_steps: int | None = None, decode: str = "argmax") -> list[Scene]:  # fmt: skip
+                  max_steps: int | None = None, decode: str = "argmax",
+                  min_prob: float = 0.0) -> list[Scene]:  # fmt: skip
     """Roll the raw policy out and relabel every visited step with the expert.
 
     ``time_limit_s`` is the expert's limit per step (None: the data set's), ``max_steps``
-    cuts each rollout short (None: the task's step limit), ``decode`` is the policy's
-    (``"argmax"`` or ``"sample"``, seeded by each case).
+    cuts each rollout short (None: the task's step limit), ``decode`` and ``min_prob`` are
+    the policy's (``"argmax"`` or ``"sample"``, seeded by each case).
     """
     import oet_gym
     from oet_agents import make_policy, run_episode
 
-    policy = IHVINGATPolicy(model, decode=decode)
+    policy = IHVINGATPolicy(model, decode=decode, min_prob=min_prob)
     limit = spec.time_limit_s if time_limit_s is None else time_limit_s
     expert = make_policy(expert_name, time_limit_s=limit)
     scenes: list[Scene] = []
@@ -862,7 +875,8 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
             bar.set_postfix(loss=f"{total / count:.4f}")
 
         # Validation: rollout success, then the loss on the validation split.
-        sr = validation_success(model, spec, config.val_cases, config.rollout_decode)
+        sr = validation_success(model, spec, config.val_cases, config.rollout_decode,
+                                config.rollout_min_prob)  # fmt: skip
         val = validation_metrics(model, val_scenes, config.batch_size, *objective)
         val_loss, val_accuracy = val["loss"], val["accuracy"]
         record = {
@@ -884,7 +898,8 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
         if epoch < config.dagger_rounds:
             new = dagger_scenes(model, spec, config.seed, epoch, config.dagger_cases,
                                 config.expert, config.dagger_time_limit_s,
-                                config.dagger_max_steps, config.rollout_decode)  # fmt: skip
+                                config.dagger_max_steps, config.rollout_decode,
+                                config.rollout_min_prob)  # fmt: skip
             buffer.extend(new)
             record["dagger_scenes"] = len(new)
         history.append(record)
