@@ -19,7 +19,7 @@ with the joint-conflict loss for that decoding). Each mode is a row of :data:`MO
     python benchmarks/table2.py [--model PATH] [--episodes 20] [--beads 13,15,...,25]
         [--backend physics] [--workers 2] [--no-raw] [--no-safe] [--no-guided] [--no-shield]
         [--no-sampled] [--sampled-model PATH]
-        [--guided-options JSON]
+        [--guided-options JSON] [--sampled-options JSON]
         [--json out.json] [--plot docs/img/table2.png] [--models LABEL=PATH ...]
 
 ``--models`` evaluates further checkpoints (the ablations of Fig. 7e-g: ``oet train --model
@@ -310,6 +310,13 @@ def main() -> None:
         metavar="JSON",
         help="policy options added to the guided mode's, e.g. '{\"stall_noise\": 0.5}'",
     )
+    parser.add_argument(
+        "--sampled-options",
+        type=json.loads,
+        default={},
+        metavar="JSON",
+        help="policy options added to the sampled mode's, e.g. '{\"min_prob\": 0.02}'",
+    )
     parser.add_argument("--models", nargs="*", default=[], metavar="LABEL=PATH")
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--plot", type=Path, default=None)
@@ -318,6 +325,9 @@ def main() -> None:
     if not isinstance(args.guided_options, dict):
         parser.error(f"--guided-options must be a JSON object, got {args.guided_options!r}")
     MODES["guided"] = {**MODES["guided"], **args.guided_options}
+    if not isinstance(args.sampled_options, dict):
+        parser.error(f"--sampled-options must be a JSON object, got {args.sampled_options!r}")
+    MODES["sampled"] = {**MODES["sampled"], **args.sampled_options}
     path = args.model or str(shipped_checkpoint())
     beads = [int(b) for b in args.beads.split(",") if b]
     m = machine_info()
@@ -330,7 +340,7 @@ def main() -> None:
     sampled = None if args.no_sampled else (
         args.sampled_model or str(shipped_checkpoint(SHIPPED_SAMPLED)))  # fmt: skip
     if sampled is not None:
-        print(f"sampled rows: model {sampled}")
+        print(f"sampled rows: model {sampled}, options {MODES['sampled']}")
     print(
         f"{'model':22s} {'beads':>5s} {'mode':>6s} {'AR %':>6s} {'SR %':>6s} {'PI %':>6s} "
         f"{'esc.':>4s} {'coll.':>5s} {'expert SR':>9s} {'repl. %':>7s} {'dec. ms':>7s} "
