@@ -48,7 +48,7 @@ import numpy as np
 from _common import machine_info, metric_row, split_counts
 
 from oet_agents import evaluate
-from oet_agents.ihvin.policy import GUIDED, SHIPPED_SAMPLED, shipped_checkpoint
+from oet_agents.ihvin.policy import GUIDED, SAMPLED, SHIPPED_SAMPLED, shipped_checkpoint
 
 PAPER = {  # Table II of the paper: AR, SR, PI in %
     13: (97.2, 94.7, 1.08),
@@ -76,7 +76,7 @@ MODES: dict[str, dict[str, Any]] = {
     "safe": {"decode": "safe"},
     "guided": {"decode": "safe", **GUIDED},
     "shield": {"decode": "argmax", "shield": True},
-    "sampled": {"decode": "sample"},
+    "sampled": dict(SAMPLED),
 }
 
 

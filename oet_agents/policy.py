@@ -125,8 +125,9 @@ def make_policy(name_or_path: str, **kwargs: Any) -> Policy:
     (``decode="safe", **GUIDED``, :data:`oet_agents.ihvin.policy.GUIDED`),
     ``"ihvin-gat-shielded"`` ``make_policy("ihvin-gat", shield=True)``, and
     ``"ihvin-gat-sampled"`` the second shipped checkpoint
-    (:data:`oet_agents.ihvin.policy.SHIPPED_SAMPLED`) with ``decode="sample"``: the raw
-    policy with the fewest losses.
+    (:data:`oet_agents.ihvin.policy.SHIPPED_SAMPLED`) with ``decode="sample"`` among the
+    moves at least 5 % likely (:data:`oet_agents.ihvin.policy.SAMPLED`): the raw policy
+    with the fewest losses.
 
     Raises:
         ValueError: for an unknown name (the message lists the known ones), or a checkpoint
@@ -160,9 +161,9 @@ def make_policy(name_or_path: str, **kwargs: Any) -> Policy:
 
             kwargs = {"decode": "safe", **GUIDED, **kwargs}
         elif name_or_path == "ihvin-gat-sampled":
-            from oet_agents.ihvin.policy import SHIPPED_SAMPLED, shipped_checkpoint
+            from oet_agents.ihvin.policy import SAMPLED, SHIPPED_SAMPLED, shipped_checkpoint
 
-            kwargs = {"decode": "sample", "path": shipped_checkpoint(SHIPPED_SAMPLED), **kwargs}
+            kwargs = {**SAMPLED, "path": shipped_checkpoint(SHIPPED_SAMPLED), **kwargs}
         return make_ihvin_gat(**kwargs)  # type: ignore[no-any-return]
     try:
         factory = _REGISTRY[name_or_path]

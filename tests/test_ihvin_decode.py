@@ -9,7 +9,7 @@ import oet_gym
 from oet_agents import run_episode
 from oet_agents.ihvin import IHVINGAT, IHVINGATConfig
 from oet_agents.ihvin.decode import detour_scores, free_cells, path_prior, safe_decode
-from oet_agents.ihvin.policy import GUIDED, IHVINGATPolicy, make_ihvin_gat
+from oet_agents.ihvin.policy import GUIDED, SAMPLED, IHVINGATPolicy, make_ihvin_gat
 from oet_agents.shield import violations
 from oet_gym.actions import Action
 from tests.conftest import SMALL
@@ -522,6 +522,8 @@ def test_the_sampled_checkpoint_ships_with_its_card_and_replays_a_seed():
     keys = [(m.steps, m.arrived, m.sum_of_costs, m.escapes) for m in runs]
     assert keys[0] == keys[1] and keys[0] != keys[2]  # seeded per episode
     assert make_policy("ihvin-gat-sampled", temperature=0.5).temperature == 0.5
+    assert sampled.min_prob == SAMPLED["min_prob"] > 0
+    assert make_policy("ihvin-gat-sampled", min_prob=0.0).min_prob == 0.0
 
 
 def _wall_with_a_gap(bead_counts, starts_goals):

@@ -32,6 +32,7 @@ from oet_gym.types import AgentID
 
 __all__ = [
     "GUIDED",
+    "SAMPLED",
     "SHIPPED",
     "SHIPPED_SAMPLED",
     "IHVINGATPolicy",
@@ -59,6 +60,12 @@ GUIDED: dict[str, float | bool | int] = {
     "stall_noise": 0.5,
     "give_way": 15,
 }
+
+#: The options of ``make_policy("ihvin-gat-sampled")``: every bead draws its move from its
+#: masked softmax, among the moves at least 5 % likely (the rare draws that lost beads are
+#: cut; chosen on validation seeds 20000-20039, docs/ihvin_gat.md, *Cutting the unlikely
+#: moves*).
+SAMPLED: dict[str, str | float] = {"decode": "sample", "min_prob": 0.05}
 
 #: File name (in ``oet_agents/checkpoints/``) of the checkpoint that ships with the package:
 #: trained on the expert's actions, for the argmax, safe and guided decodings and the shield.
