@@ -106,6 +106,7 @@ def run_row(label: str, path: str, n: int, mode: str, args: argparse.Namespace) 
         "shield": shield,
         "decode": decode,
         "mode": mode,
+        "options": {k: v for k, v in options.items() if k != "shield"},
         "episodes": len(seeds),
         **metric_row(result),
         "shield_rate": replaced / total if total else None,
