@@ -304,31 +304,25 @@ def main() -> None:
     parser.add_argument("--sampled-model", default=None,
                         help="checkpoint of the sampled rows (default: the shipped "
                         "conflict-trained one, ihvin-gat-18-sampled.pt)")  # fmt: skip
-    parser.add_argument(
-        "--guided-options",
-        type=json.loads,
-        default={},
-        metavar="JSON",
-        help="policy options added to the guided mode's, e.g. '{\"stall_noise\": 0.5}'",
-    )
-    parser.add_argument(
-        "--sampled-options",
-        type=json.loads,
-        default={},
-        metavar="JSON",
-        help="policy options added to the sampled mode's, e.g. '{\"min_prob\": 0.02}'",
-    )
+    for mode in ("guided", "sampled"):
+        parser.add_argument(
+            f"--{mode}-options",
+            type=json.loads,
+            default={},
+            metavar="JSON",
+            help=f"policy options added to the {mode} mode's, e.g. "
+            + ("'{\"stall_noise\": 0.5}'" if mode == "guided" else "'{\"min_prob\": 0.02}'"),
+        )
     parser.add_argument("--models", nargs="*", default=[], metavar="LABEL=PATH")
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--plot", type=Path, default=None)
     parser.add_argument("--timing-only", action="store_true", help="only the forward times")
     args = parser.parse_args()
-    if not isinstance(args.guided_options, dict):
-        parser.error(f"--guided-options must be a JSON object, got {args.guided_options!r}")
-    MODES["guided"] = {**MODES["guided"], **args.guided_options}
-    if not isinstance(args.sampled_options, dict):
-        parser.error(f"--sampled-options must be a JSON object, got {args.sampled_options!r}")
-    MODES["sampled"] = {**MODES["sampled"], **args.sampled_options}
+    for mode in ("guided", "sampled"):
+        extra = getattr(args, f"{mode}_options")
+        if not isinstance(extra, dict):
+            parser.error(f"--{mode}-options must be a JSON object, got {extra!r}")
+        MODES[mode] = {**MODES[mode], **extra}
     path = args.model or str(shipped_checkpoint())
     beads = [int(b) for b in args.beads.split(",") if b]
     m = machine_info()

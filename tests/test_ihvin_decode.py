@@ -684,62 +684,55 @@ def _sampling_state():
     return model, observations, infos
 
 
-def test_sampling_draws_allowed_moves_with_the_softmax_frequencies():
+def _masked_probs(model, observations, infos):
+    """The model's masked softmax per bead (rows in ``observations`` order) and the masks."""
     import torch
 
     from oet_agents.ihvin.inputs import inputs_from_env
 
-    model, observations, infos = _sampling_state()
-    agents = list(observations)
     with torch.no_grad():
         logits = model(**inputs_from_env(observations, infos))[0].double()
-    masks = np.stack([np.asarray(infos[a]["action_mask"], bool) for a in agents])
+    masks = np.stack([np.asarray(infos[a]["action_mask"], bool) for a in observations])
     masks[:, 0] = True  # STOP is always allowed
     logits[~torch.from_numpy(masks)] = -np.inf
-    probs = torch.softmax(logits, dim=-1).numpy()
-    policy = IHVINGATPolicy(model, jit=False, decode="sample")
-    counts = np.zeros_like(probs)
-    draws = 600
+    return torch.softmax(logits, dim=-1).numpy(), masks
+
+
+def _draw_frequencies(policy, observations, infos, draws=600):
+    """How often each bead (row) drew each move over ``draws`` seeded single steps."""
+    counts = np.zeros((len(observations), 9))
     for seed in range(draws):
         policy.reset(seed=seed)
         actions = policy.act(observations, infos)
-        for k, a in enumerate(agents):
+        for k, a in enumerate(observations):
             counts[k, actions[a]] += 1
-    assert (counts[~masks] == 0).all()  # never a move the mask forbids
+    return counts / draws
+
+
+def test_sampling_draws_allowed_moves_with_the_softmax_frequencies():
+    model, observations, infos = _sampling_state()
+    probs, masks = _masked_probs(model, observations, infos)
+    policy = IHVINGATPolicy(model, jit=False, decode="sample")
+    freq = _draw_frequencies(policy, observations, infos)
+    assert (freq[~masks] == 0).all()  # never a move the mask forbids
     # binomial standard error <= 0.02 at 600 draws: 0.07 is more than 3.5 of them
-    assert np.abs(counts / draws - probs).max() < 0.07, (counts / draws - probs).round(3)
-    assert (counts > 0).sum() > len(agents)  # not one move per bead: it does sample
-    assert policy.stats()["actions_total"] == len(agents)  # one act since the last reset
+    assert np.abs(freq - probs).max() < 0.07, (freq - probs).round(3)
+    assert (freq > 0).sum() > len(observations)  # not one move per bead: it does sample
+    assert policy.stats()["actions_total"] == len(observations)  # one act since the last reset
 
 
 def test_min_prob_sampling_draws_only_the_likely_moves_renormalised():
-    import torch
-
-    from oet_agents.ihvin.inputs import inputs_from_env
-
     model, observations, infos = _sampling_state()
-    agents = list(observations)
-    with torch.no_grad():
-        logits = model(**inputs_from_env(observations, infos))[0].double()
-    masks = np.stack([np.asarray(infos[a]["action_mask"], bool) for a in agents])
-    masks[:, 0] = True
-    logits[~torch.from_numpy(masks)] = -np.inf
-    probs = torch.softmax(logits, dim=-1).numpy()
+    probs, masks = _masked_probs(model, observations, infos)
     cut = float(np.quantile(probs[masks], 0.6))  # cuts some allowed moves of some beads
     keep = (probs >= cut) | (probs == probs.max(axis=1, keepdims=True))
     assert (masks & ~keep).any()
     expected = np.where(keep, probs, 0.0)
     expected /= expected.sum(axis=1, keepdims=True)
     policy = IHVINGATPolicy(model, jit=False, decode="sample", min_prob=cut)
-    counts = np.zeros_like(probs)
-    draws = 600
-    for seed in range(draws):
-        policy.reset(seed=seed)
-        actions = policy.act(observations, infos)
-        for k, a in enumerate(agents):
-            counts[k, actions[a]] += 1
-    assert (counts[~keep] == 0).all()  # never a cut move
-    assert np.abs(counts / draws - expected).max() < 0.07, (counts / draws - expected).round(3)
+    freq = _draw_frequencies(policy, observations, infos)
+    assert (freq[~keep] == 0).all()  # never a cut move
+    assert np.abs(freq - expected).max() < 0.07, (freq - expected).round(3)
     # above every probability but the largest: the argmax
     greedy = IHVINGATPolicy(model, jit=False).act(observations, infos)
     top = IHVINGATPolicy(model, jit=False, decode="sample", min_prob=0.999)
