@@ -487,6 +487,7 @@ def _train(args: argparse.Namespace) -> int:
             conflict_weight=args.conflict_weight,
             rollout_decode=args.rollout_decode,
             rollout_min_prob=args.rollout_min_prob,
+            rollout_hold_sealing=args.rollout_hold_sealing,
             progress=not args.quiet,
         )
     except TrainError as exc:
@@ -630,6 +631,11 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         metavar="P",
         help="with --rollout-decode sample: the rollouts draw only among moves at least "
         "this likely (default 0: all)",
+    )
+    tr.add_argument(
+        "--rollout-hold-sealing",
+        action="store_true",
+        help="the rollouts hold back arrivals that wall another bead off from its goals",
     )
     tr.add_argument(
         "--mask-logits",

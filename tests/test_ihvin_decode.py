@@ -752,3 +752,75 @@ def test_sampling_is_seeded_and_tends_to_the_argmax_when_cold():
     cold = IHVINGATPolicy(model, jit=False, decode="sample", temperature=1e-4)
     cold.reset(seed=0)
     assert all(cold.act(observations, infos) == greedy for _ in range(5))
+
+
+def _fixed_logits_model(rows):
+    """A stand-in for the model: the same logits (one row per bead, in order) every call."""
+    import torch
+
+    class Fixed(torch.nn.Module):
+        def forward(self, **_):
+            return (torch.tensor(rows, dtype=torch.float32),)
+
+    return Fixed()
+
+
+def _gap_env():
+    """Bead a (ps10) next to the wall's gap, its goal; bead b (ps15) must pass the gap."""
+    walls = tuple((r, 6) for r in range(16) if r != 8)
+    env = oet_gym.parallel_env(**dict(
+        SMALL, bead_counts=(1, 1, 0), obstacle_cells=walls, goal_assignment="off",
+        starts_um=(_um((8, 7)), _um((3, 12))), goals_um=(_um((8, 6)), _um((8, 2))),
+    ))  # fmt: skip
+    observations, infos = env.reset(seed=0)
+    return observations, infos, next(iter(infos.values()))["snapshot"]
+
+
+@pytest.mark.parametrize("decode", ["argmax", "sample"])
+def test_hold_sealing_gives_a_sealing_arrival_the_next_move(decode):
+    from oet_agents.shield import sealing_arrivals
+
+    observations, infos, snap = _gap_env()
+    a, b = (snap.agent_ids[snap.index(x)] for x in observations)
+    assert np.array_equal(snap.goals[snap.index(a)], (8, 6))
+    left, right = int(Action.LEFT), int(Action.RIGHT)
+    rows = np.full((2, 9), -3.0)
+    rows[0, left], rows[0, right], rows[0, 0] = 9.0, 6.0, 3.0  # a: arrive, else right
+    rows[1, 0] = 9.0  # b: stay
+    options = {"decode": decode, "min_prob": 0.01 if decode == "sample" else 0.0}
+    plain = IHVINGATPolicy(_fixed_logits_model(rows), jit=False, **options)
+    held = IHVINGATPolicy(_fixed_logits_model(rows), jit=False, hold_sealing=True, **options)
+    for seed in range(3):
+        plain.reset(seed=seed)
+        held.reset(seed=seed)
+        first = plain.act(observations, infos)
+        assert first == {a: left, b: 0}  # the likely moves (sampling: p(left) = 0.95)
+        assert sealing_arrivals(snap, first) == {a, b}
+        assert held.act(observations, infos) == {a: right, b: 0}
+        assert held.stats()["actions_replaced"] == 1  # a's move is not its argmax
+    # with no other move than arriving and staying, a stays
+    rows[0, right] = -3.0
+    only = IHVINGATPolicy(_fixed_logits_model(rows), jit=False, hold_sealing=True, **options)
+    only.reset(seed=0)
+    assert only.act(observations, infos) == {a: 0, b: 0}
+
+
+def test_hold_sealing_leaves_moves_that_seal_nothing_alone():
+    from oet_agents.shield import sealing_arrivals
+
+    model, observations, infos = _sampling_state()
+    plain = IHVINGATPolicy(model, jit=False, decode="sample", min_prob=0.05)
+    held = IHVINGATPolicy(model, jit=False, decode="sample", min_prob=0.05, hold_sealing=True)
+    snap = next(iter(infos.values()))["snapshot"]
+    for seed in range(20):
+        plain.reset(seed=seed)
+        held.reset(seed=seed)
+        actions = plain.act(observations, infos)
+        assert not sealing_arrivals(snap, actions)  # nothing to hold here
+        assert held.act(observations, infos) == actions  # the same draws
+
+
+def test_hold_sealing_is_refused_with_the_safe_decoding():
+    model, _, _ = _sampling_state()
+    with pytest.raises(ValueError, match="hold_sealing is for decode='argmax' or 'sample'"):
+        IHVINGATPolicy(model, decode="safe", hold_sealing=True)

@@ -190,13 +190,13 @@ def test_cli_train(data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str
     args = ["train", "--data", str(data), "--out", str(out), "--epochs", "1"]
     args += ["--batch-size", "16", "--val-cases", "1", "--quiet", "--model", json.dumps(SMALL)]
     args += ["--targets", "safe-ties", "--unsafe-weight", "0.5", "--mask-logits"]
-    args += ["--rollout-decode", "sample", "--rollout-min-prob", "0.05"]
+    args += ["--rollout-decode", "sample", "--rollout-min-prob", "0.05", "--rollout-hold-sealing"]
     assert main(args) == 0
     assert "best epoch 1" in capsys.readouterr().out
     saved = torch.load(out / "last.pt", weights_only=False)["config"]
     objective = (saved["targets"], saved["unsafe_weight"], saved["mask_logits"])
     assert objective == ("safe-ties", 0.5, True) and saved["rollout_decode"] == "sample"
-    assert saved["rollout_min_prob"] == 0.05
+    assert saved["rollout_min_prob"] == 0.05 and saved["rollout_hold_sealing"] is True
     assert main([*args[:6], "2", *args[7:], "--resume"]) == 0
     assert IHVINGATPolicy.load(out / "best.pt").model.config.grid_shape == (16, 16)
     # --init-buffer (repeatable) reaches the config
@@ -492,6 +492,27 @@ def test_sampled_dagger_rollouts_are_seeded_and_leave_the_greedy_path(data: Path
         TrainConfig(data=str(data), out="x", rollout_min_prob=0.1)
     with pytest.raises(TrainError, match=r"rollout_min_prob 1\.0: expected a number in \[0, 1\)"):
         TrainConfig(data=str(data), out="x", rollout_decode="sample", rollout_min_prob=1.0)
+
+
+def test_rollouts_run_the_policy_with_hold_sealing(data: Path, monkeypatch) -> None:
+    import oet_agents.ihvin.train as train_module
+    from oet_agents.dataset import load_manifest
+    from oet_agents.ihvin.policy import IHVINGATPolicy
+
+    made: list[bool] = []
+
+    def policy(model, **kwargs):
+        made.append(kwargs["hold_sealing"])
+        return IHVINGATPolicy(model, **kwargs)
+
+    monkeypatch.setattr(train_module, "IHVINGATPolicy", policy)
+    spec = GenerationSpec.from_dict(load_manifest(data)["generator"])
+    model = IHVINGAT(IHVINGATConfig(grid_shape=(16, 16), **SMALL))
+    scenes = train_module.dagger_scenes(model, spec, 0, 0, 1, "ecbs", time_limit_s=0.5,
+                                        max_steps=2, hold_sealing=True)  # fmt: skip
+    train_module.validation_success(model, spec, 1, "sample", 0.05, hold_sealing=True)
+    train_module.validation_success(model, spec, 1)
+    assert scenes and made == [True, True, False]
 
 
 def test_init_buffers_carry_earlier_dagger_states_and_bad_ones_are_named(

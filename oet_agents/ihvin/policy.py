@@ -125,6 +125,7 @@ class IHVINGATPolicy:
         temperature: float = 1.0,
         min_prob: float = 0.0,
         prior_thread: bool = True,
+        hold_sealing: bool = False,
     ) -> None:
         """Wrap ``model`` (put in eval mode; it is not copied).
 
@@ -199,11 +200,19 @@ class IHVINGATPolicy:
                 while the model runs (it needs only the action mask; the same actions
                 either way, and on two cores the step's decision is shorter); False: after
                 the model, on the calling thread.
+            hold_sealing: With ``decode="argmax"`` or ``"sample"``: a bead whose chosen
+                move would arrive and wall another active bead off from every free goal of
+                its type (arrived beads stay for good:
+                :func:`oet_agents.shield.sealing_arrivals`) takes its next move instead: the
+                next most likely (argmax), or the same draw without that move (sample).
+                A one-step reachability check on the static map and the arrived beads, no
+                search and no expert; the safe decoding always does it.
 
         Raises:
             ValueError: for an unknown ``decode`` or ``order``, a negative margin, noise,
                 prior, yield or arrival cost, a temperature that is not > 0, a
-                ``path_prior`` without ``decode="safe"``, or a
+                ``path_prior`` without ``decode="safe"``, ``hold_sealing`` with
+                ``decode="safe"`` (it is part of that decoding), or a
                 ``stall_patience`` that is not a positive int or None.
         """
         from oet_agents.ihvin.decode import ORDERS
@@ -245,6 +254,9 @@ class IHVINGATPolicy:
         if path_prior > 0 and decode != "safe":
             raise ValueError("IHVINGATPolicy: path_prior needs decode='safe' (the argmax "
                              f"decoding is the model's own), got decode={decode!r}")  # fmt: skip
+        if hold_sealing and decode == "safe":
+            raise ValueError("IHVINGATPolicy: hold_sealing is for decode='argmax' or "
+                             "'sample'; decode='safe' always holds sealing arrivals")  # fmt: skip
         self.model = model.eval()
         self.jit = jit  # set to False if compiling fails on this platform
         self.decode = decode
@@ -262,6 +274,7 @@ class IHVINGATPolicy:
         self.temperature = float(temperature)
         self.min_prob = float(min_prob)
         self.prior_thread = bool(prior_thread)
+        self.hold_sealing = bool(hold_sealing)
         self.reset()
 
     @classmethod
@@ -402,6 +415,33 @@ class IHVINGATPolicy:
         done.set_result(job())
         return free, stalls, done
 
+    def _unseal(
+        self, snapshot: Any, active: list[AgentID], keys: np.ndarray, chosen: dict[AgentID, int]
+    ) -> dict[AgentID, int]:
+        """``chosen`` with each arrival that seals a goal off replaced (``hold_sealing``).
+
+        ``keys`` (``(len(active), 9)``, ``-inf`` for a forbidden move) are what the
+        decoding took the argmax of; a sealing arrival's key is dropped and the bead takes
+        the argmax of the rest, up to :data:`~oet_agents.ihvin.decode.SEALING_RETRIES`
+        times (the beads' new moves can seal in turn); arrivals still sealing then stay.
+        """
+        from oet_agents.ihvin.decode import SEALING_RETRIES, _sealing_arrivals, free_cells
+
+        free = free_cells(snapshot, self._free)
+        keys = keys.copy()
+        where = {a: k for k, a in enumerate(active)}
+        for _ in range(SEALING_RETRIES):
+            sealing = _sealing_arrivals(snapshot, chosen, free)
+            if not sealing:
+                return chosen
+            chosen = dict(chosen)
+            for a in sealing:
+                k = where[a]
+                keys[k, chosen[a]] = -np.inf
+                chosen[a] = int(keys[k].argmax()) if np.isfinite(keys[k]).any() else 0
+        sealing = _sealing_arrivals(snapshot, chosen, free)
+        return {a: (0 if a in sealing else v) for a, v in chosen.items()}
+
     def stats(self) -> dict[str, float]:
         """The counters as a dict (``oet_agents.evaluate`` stores it per episode)."""
         total, replaced = self.actions_total, self.actions_replaced
@@ -451,6 +491,7 @@ class IHVINGATPolicy:
         logits = logits.masked_fill(~allowed, float("-inf"))
         greedy = dict(zip(active, logits.argmax(dim=-1).tolist(), strict=True))
         chosen = greedy
+        keys = None  # per bead and move: the key whose argmax is the chosen move
         if self.decode == "sample":  # Gumbel-max: a draw from softmax(logits / T)
             noise = self._rng.gumbel(size=tuple(logits.shape))
             scaled = logits.numpy().astype(np.float64) / self.temperature
@@ -459,11 +500,14 @@ class IHVINGATPolicy:
                 p = np.exp(scaled - top)
                 p /= p.sum(axis=1, keepdims=True)
                 scaled = np.where((p >= self.min_prob) | (scaled == top), scaled, -np.inf)
-            drawn = (scaled + noise).argmax(axis=1)
-            chosen = dict(zip(active, drawn.tolist(), strict=True))
+            keys = scaled + noise
+            chosen = dict(zip(active, keys.argmax(axis=1).tolist(), strict=True))
         elif self.decode == "safe":
             assert prepared is not None
             chosen = self._decode_safe(snapshot, active, logits, raw, prepared)
+        if self.hold_sealing:
+            base = logits.numpy().astype(np.float64) if keys is None else keys
+            chosen = self._unseal(snapshot, active, base, chosen)
         self.actions_total += len(active)
         self.actions_replaced += sum(chosen[a] != greedy[a] for a in active)
         actions.update({a: int(v) for a, v in chosen.items()})

@@ -150,6 +150,9 @@ class TrainConfig:
         rollout_min_prob: With ``rollout_decode="sample"``: the rollouts draw only among
             the moves at least this likely (``IHVINGATPolicy(min_prob=...)``), so that the
             DAgger states are those of the policy run with that cut (0: none).
+        rollout_hold_sealing: The rollouts hold back the arrivals that wall another bead
+            off from its goals (``IHVINGATPolicy(hold_sealing=True)``), so that the DAgger
+            states include those of beads held next to their goals.
         progress: Show tqdm progress bars.
     """
 
@@ -180,6 +183,7 @@ class TrainConfig:
     conflict_weight: float = 0.0
     rollout_decode: str = "argmax"
     rollout_min_prob: float = 0.0
+    rollout_hold_sealing: bool = False
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -619,11 +623,11 @@ def _case(spec: Any, seq: np.random.SeedSequence) -> tuple[dict[str, Any], int]:
 
 
 def validation_success(model: IHVINGAT, spec: Any, n_cases: int, decode: str = "argmax",
-                       min_prob: float = 0.0) -> float:  # fmt: skip
+                       min_prob: float = 0.0, hold_sealing: bool = False) -> float:  # fmt: skip
     """Fraction of the first ``n_cases`` validation cases the raw policy solves.
 
-    ``decode``: ``"argmax"`` (greedy) or ``"sample"`` (seeded by each case; ``min_prob``:
-    :class:`IHVINGATPolicy`'s).
+    ``decode``: ``"argmax"`` (greedy) or ``"sample"`` (seeded by each case; ``min_prob``
+    and ``hold_sealing``: :class:`IHVINGATPolicy`'s).
     """
     import oet_gym
     from oet_agents import run_episode
@@ -631,7 +635,7 @@ def validation_success(model: IHVINGAT, spec: Any, n_cases: int, decode: str = "
 
     if n_cases <= 0:
         return math.nan
-    policy = IHVINGATPolicy(model, decode=decode, min_prob=min_prob)
+    policy = IHVINGATPolicy(model, decode=decode, min_prob=min_prob, hold_sealing=hold_sealing)
     wins = 0
     for i in range(n_cases):
         config, reset_seed = _case(spec, case_seed(spec.seed, "val", i))
@@ -662,17 +666,17 @@ def step_scene(
 def dagger_scenes(model: IHVINGAT, spec: Any, seed: int, rnd: int, n_cases: int,
                   expert_name: str, time_limit_s: float | None = None,
                   max_steps: int | None = None, decode: str = "argmax",
-                  min_prob: float = 0.0) -> list[Scene]:  # fmt: skip
+                  min_prob: float = 0.0, hold_sealing: bool = False) -> list[Scene]:  # fmt: skip
     """Roll the raw policy out and relabel every visited step with the expert.
 
     ``time_limit_s`` is the expert's limit per step (None: the data set's), ``max_steps``
-    cuts each rollout short (None: the task's step limit), ``decode`` and ``min_prob`` are
-    the policy's (``"argmax"`` or ``"sample"``, seeded by each case).
+    cuts each rollout short (None: the task's step limit), ``decode``, ``min_prob`` and
+    ``hold_sealing`` are the policy's (``"argmax"`` or ``"sample"``, seeded by each case).
     """
     import oet_gym
     from oet_agents import make_policy, run_episode
 
-    policy = IHVINGATPolicy(model, decode=decode, min_prob=min_prob)
+    policy = IHVINGATPolicy(model, decode=decode, min_prob=min_prob, hold_sealing=hold_sealing)
     limit = spec.time_limit_s if time_limit_s is None else time_limit_s
     expert = make_policy(expert_name, time_limit_s=limit)
     scenes: list[Scene] = []
@@ -876,7 +880,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
 
         # Validation: rollout success, then the loss on the validation split.
         sr = validation_success(model, spec, config.val_cases, config.rollout_decode,
-                                config.rollout_min_prob)  # fmt: skip
+                                config.rollout_min_prob, config.rollout_hold_sealing)  # fmt: skip
         val = validation_metrics(model, val_scenes, config.batch_size, *objective)
         val_loss, val_accuracy = val["loss"], val["accuracy"]
         record = {
@@ -899,7 +903,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
             new = dagger_scenes(model, spec, config.seed, epoch, config.dagger_cases,
                                 config.expert, config.dagger_time_limit_s,
                                 config.dagger_max_steps, config.rollout_decode,
-                                config.rollout_min_prob)  # fmt: skip
+                                config.rollout_min_prob, config.rollout_hold_sealing)  # fmt: skip
             buffer.extend(new)
             record["dagger_scenes"] = len(new)
         history.append(record)
