@@ -183,7 +183,7 @@ def act_times(
     path: str,
     n: int = 25,
     seeds: int = 20,
-    steps: int = 3,
+    steps: int = 6,
     threads: int = 2,
     seed0: int = 10_000,
     modes: tuple[str, ...] = ("raw", "safe", "guided", "guided-inline"),
@@ -194,17 +194,24 @@ def act_times(
     The whole decision of a step as the env runs it (inputs from the observations, the
     compiled forward pass, the action mask, the decoding), on the first ``steps`` steps of
     ``seeds`` episodes of the default task (kinematic backend, which only changes how the
-    beads move between the timed calls) while no bead has arrived yet; three warm-up calls
-    first. One policy per mode (of :data:`MODES`, unshielded; ``"guided-inline"`` is
-    ``"guided"`` with its path prior computed after the model on the calling thread,
-    ``prior_thread=False``), called alternately on the same states (so all see the same
-    machine load); the env steps with the first one's actions. With ``sampled`` (a
-    checkpoint), a ``"sampled"`` mode runs it with ``decode="sample"`` as well.
+    beads move between the timed calls). One policy per mode (of :data:`MODES`,
+    unshielded; ``"guided-inline"`` is ``"guided"`` with its path prior computed after the
+    model on the calling thread, ``prior_thread=False``), called alternately on the same
+    states (so all see the same machine load) and reset at every episode, as an
+    evaluation does; three warm-up calls on the first state first. The env steps with the
+    actions of the ``"safe"`` mode (the first mode's without it), which keep the beads
+    apart, its arrivals held back (STOP), so that all ``n`` beads stay active. Per mode
+    two figures: ``"warm"``, the steps after the first, and ``"first"``, each episode's
+    first step, where the decodings that plan on the static map build their move graphs
+    and distance fields for the episode (they rebuild them only when a bead arrives).
+    With ``sampled`` (a checkpoint), a ``"sampled"`` mode runs it with ``decode="sample"``
+    as well.
     """
     import torch
 
     import oet_gym
     from oet_agents.ihvin.policy import IHVINGATPolicy
+    from oet_gym.actions import ACTION_DELTAS
 
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
@@ -214,37 +221,47 @@ def act_times(
         modes = (*modes, "sampled")
         policies.append(IHVINGATPolicy.load(sampled, **MODES["sampled"]))
     env = oet_gym.parallel_env({"bead_counts": split_counts(n), "backend": "kinematic"})
-    times: list[list[float]] = [[] for _ in modes]
+    driver = modes.index("safe") if "safe" in modes else 0
+    times: dict[str, list[list[float]]] = {"first": [[] for _ in modes],
+                                           "warm": [[] for _ in modes]}  # fmt: skip
     for k in range(seeds):
         observations, infos = env.reset(seed=seed0 + k)
-        if not times[0]:  # warm-up: builds the compiled graphs, which TorchScript's
+        if k == 0:  # warm-up: builds the compiled graphs, which TorchScript's
             for _ in range(3):  # profiling executor then optimises over the next calls
                 for policy in policies:
                     policy.act(observations, infos)
-        for _ in range(steps):
-            if len(observations) < n or any(
-                int(info["snapshot"].status[info["snapshot"].index(a)]) != 0
-                for a, info in infos.items()
-            ):
+        for policy in policies:
+            policy.reset(seed=seed0 + k)
+        for step in range(steps):
+            snap = next(iter(infos.values()))["snapshot"]
+            if len(observations) < n or (snap.status != 0).any():
                 break
             actions = []
-            for policy, ts in zip(policies, times, strict=True):
+            for policy, ts in zip(policies, times["first" if step == 0 else "warm"],
+                                  strict=True):  # fmt: skip
                 t = time.perf_counter()
                 actions.append(policy.act(observations, infos))
                 ts.append(1000 * (time.perf_counter() - t))
-            observations, _, _, _, infos = env.step(actions[0])
+            drive = {}  # the driver's moves, arrivals held back
+            for a, v in actions[driver].items():
+                i = snap.index(a)
+                arrives = np.array_equal(snap.cells[i] + ACTION_DELTAS[v], snap.goals[i])
+                drive[a] = 0 if v and arrives else v
+            observations, _, _, _, infos = env.step(drive)
     env.close()
     torch.set_num_threads(before)
     return [
         {
             "beads": n,
             "mode": mode,
+            "steps": kind,
             "calls": len(ts),
             "best_ms": min(ts),
             "median_ms": float(np.median(ts)),
             "p90_ms": float(np.percentile(ts, 90)),
         }
-        for mode, ts in zip(modes, times, strict=True)
+        for kind in ("warm", "first")
+        for mode, ts in zip(modes, times[kind], strict=True)
     ]
 
 
@@ -374,8 +391,8 @@ def main() -> None:
     acts = act_times(path, 25, threads=2, sampled=sampled)
     for a in acts:
         print(
-            f"policy.act ({a['mode']}), {a['beads']} beads all active (real states), "
-            f"2 threads: best "
+            f"policy.act ({a['mode']}, {a['steps']} steps), {a['beads']} beads all active "
+            f"(real states), 2 threads: best "
             f"{a['best_ms']:.1f} ms, median {a['median_ms']:.1f} ms, p90 {a['p90_ms']:.1f} ms "
             f"({a['calls']} calls)"
         )

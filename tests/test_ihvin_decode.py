@@ -345,7 +345,7 @@ def test_an_arrival_costs_what_it_adds_to_the_others_paths():
     with pytest.raises(ValueError, match="arrival_cost"):
         path_prior(snap, [a, b], logits, arrival_cost=np.array([1.0, -1.0]))
     free_after = free_cells(_arrived(snap, b))
-    assert any(k[1] == free_after[0].tobytes() for k in cache)  # reused once b arrives
+    assert any(k[1:] == (free_after[0].tobytes(),) for k in cache)  # reused once b arrives
 
     # a goal in the only gap of a wall cuts the bead behind it off
     snap, (c, d) = _wall_with_a_gap((1, 1, 0), [((8, 7), (8, 6)), ((3, 12), (8, 2))])

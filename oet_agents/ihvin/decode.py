@@ -514,21 +514,27 @@ def _arrival_costs(
     with the arrival added (its graphs go into ``cache``: when the bead does arrive they
     are reused).
     """
-    from oet_agents.mapf.problem import arrived_footprint
-
-    n, w = len(cells), snapshot.grid_shape[1]
+    n = len(cells)
     out = np.zeros(arrive.shape)
-    for k in np.flatnonzero(arrive.any(axis=1)):
-        goal = np.array(divmod(int(goals[k]), w))
-        blocked = arrived_footprint(snapshot, goal, int(types[k])).reshape(len(free), -1)
+    arriving = np.flatnonzero(arrive.any(axis=1))
+    if not arriving.size:
+        return out
+    # per bead, the cells of its way (its cell, then its path), all in one flat array
+    ways = [np.asarray([int(cells[j]), *paths[j]], dtype=np.int64) for j in range(n)]
+    flat = np.concatenate(ways)
+    owner = np.repeat(np.arange(n), [len(x) for x in ways])
+    reach = np.isfinite(remaining)
+    for k in arriving.tolist():
+        blocked = _footprint(snapshot, int(goals[k]), int(types[k]), cache)
+        # beads whose way the arrived bead would block (k itself and beads cut off already
+        # aside): only their paths can get longer
+        hit = blocked[types[owner], flat]
+        crossed = np.zeros(n, dtype=bool)
+        crossed[owner[hit]] = True
+        crossed[k] = False
         longer = 0.0
         after = None
-        for j in range(n):
-            if j == k or not np.isfinite(remaining[j]):
-                continue
-            way = np.asarray([int(cells[j]), *paths[j]], dtype=np.int64)
-            if not blocked[int(types[j]), way].any():
-                continue  # its shortest path stays as it is
+        for j in np.flatnonzero(crossed & reach).tolist():
             if after is None:
                 after = free & ~blocked.reshape(free.shape)
             graph, fields = _graph(cache, after, int(types[j]))
@@ -537,6 +543,25 @@ def _arrival_costs(
             longer += CUT_OFF_CELLS if not np.isfinite(d) else max(float(d - remaining[j]), 0.0)
         out[k, arrive[k]] = longer
     return out
+
+
+def _footprint(snapshot: TaskSnapshot, goal: int, kind: int, cache: dict) -> np.ndarray:
+    """``(T, H * W)``: the arrived footprint of a bead of type ``kind`` at flat cell ``goal``.
+
+    :func:`~oet_agents.mapf.problem.arrived_footprint`, kept in ``cache`` (it depends only
+    on the grid and the safe distances; all footprints under one key, so that they take
+    one of the graph cache's places).
+    """
+    from oet_agents.mapf.problem import arrived_footprint
+
+    kept = cache.setdefault(("footprints",), {})
+    key = (goal, kind, snapshot.grid_shape, snapshot.safe_distances.tobytes())
+    hit = kept.get(key)
+    if hit is None:
+        cell = np.array(divmod(goal, snapshot.grid_shape[1]))
+        hit = arrived_footprint(snapshot, cell, kind).reshape(len(snapshot.safe_distances), -1)
+        kept[key] = hit
+    return hit
 
 
 def _add_fields(graph: Any, fields: dict, goals: set[int]) -> None:
