@@ -64,8 +64,10 @@ GUIDED: dict[str, float | bool | int] = {
 #: The options of ``make_policy("ihvin-gat-sampled")``: every bead draws its move from its
 #: masked softmax, among the moves at least 5 % likely (the rare draws that lost beads are
 #: cut; chosen on validation seeds 20000-20039, docs/ihvin_gat.md, *Cutting the unlikely
-#: moves*).
-SAMPLED: dict[str, str | float] = {"decode": "sample", "min_prob": 0.05}
+#: moves*), and an arrival that would wall another bead off from its goals is drawn again
+#: without it (``hold_sealing``; docs/ihvin_gat.md, *Arrivals that seal a goal off*).
+SAMPLED: dict[str, str | float | bool] = {"decode": "sample", "min_prob": 0.05,
+                                          "hold_sealing": True}  # fmt: skip
 
 #: File name (in ``oet_agents/checkpoints/``) of the checkpoint that ships with the package:
 #: trained on the expert's actions, for the argmax, safe and guided decodings and the shield.
