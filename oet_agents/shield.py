@@ -37,7 +37,6 @@ The check runs on the repaired move (a repair can itself bring a bead onto its g
 
 from __future__ import annotations
 
-import dataclasses
 from collections import Counter
 from collections.abc import Mapping
 from typing import Any
@@ -144,6 +143,8 @@ def sealing_arrivals(
     goals have become fixed obstacles (the others at the cells the move leaves them on);
     the beads cut off are those in the components left short of goals. This also catches
     an arrival that walls off a *goal* (from every bead still to come), not only a bead.
+    ``free``, if given, must be this snapshot's (``MAPFProblem.from_snapshot(snapshot,
+    agents=[]).free``); the cells after the move are it less the arrivals' footprints.
     """
     arriving, cut = _sealing(snapshot, actions, free)
     return arriving | cut if cut else set()
@@ -156,6 +157,7 @@ def _sealing(
     from scipy.ndimage import label
 
     from oet_agents.mapf import MAPFProblem
+    from oet_agents.mapf.problem import arrived_footprint
 
     h, w = snapshot.grid_shape
     _, active, end = _joint_move(snapshot, actions)
@@ -164,10 +166,12 @@ def _sealing(
         return set(), set()
     if free is None:
         free = _free_by_type(snapshot, MAPFProblem)
-    status = snapshot.status.copy()
-    status[arriving] = ARRIVED
-    cells = end.astype(snapshot.cells.dtype)
-    after = _free_by_type(dataclasses.replace(snapshot, status=status, cells=cells), MAPFProblem)
+    # the free cells once the arriving beads are fixed: the ones now less their footprints
+    # (what MAPFProblem.from_snapshot of the state after the move gives, without the walls,
+    # obstacles, debris and earlier arrivals done again)
+    after = np.array(free, dtype=bool)
+    for i in np.flatnonzero(arriving).tolist():
+        after &= ~arrived_footprint(snapshot, end[i], int(snapshot.agent_types[i]))
     taken = {(int(r), int(c)) for r, c in snapshot.goals[arriving]}
     eight = np.ones((3, 3), dtype=bool)
     cut: set[int] = set()
