@@ -131,6 +131,8 @@ def main() -> None:
                         help="with --decode sample: the softmax temperature")  # fmt: skip
     parser.add_argument("--min-prob", type=float, default=0.0,
                         help="with --decode sample: draw only among moves this likely")  # fmt: skip
+    parser.add_argument("--hold-sealing", action="store_true",
+                        help="hold back arrivals that wall another bead off its goals")  # fmt: skip
     parser.add_argument("--eval-beads", default="13,19,25",
                         help="bead counts of the rollouts, comma-separated")  # fmt: skip
     parser.add_argument("--no-shipped", action="store_true",
@@ -142,6 +144,8 @@ def main() -> None:
         options["temperature"] = args.temperature
         if args.min_prob > 0:
             options["min_prob"] = args.min_prob
+    if args.hold_sealing:
+        options["hold_sealing"] = True
     if args.eval_only is not None:
         evaluate_models(args.eval_only, args.eval_episodes, options, beads, not args.no_shipped)
         return
