@@ -210,8 +210,8 @@ def act_times(
     import torch
 
     import oet_gym
+    from oet_agents.ihvin.decode import _arrives
     from oet_agents.ihvin.policy import IHVINGATPolicy
-    from oet_gym.actions import ACTION_DELTAS
 
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
@@ -242,11 +242,8 @@ def act_times(
                 t = time.perf_counter()
                 actions.append(policy.act(observations, infos))
                 ts.append(1000 * (time.perf_counter() - t))
-            drive = {}  # the driver's moves, arrivals held back
-            for a, v in actions[driver].items():
-                i = snap.index(a)
-                arrives = np.array_equal(snap.cells[i] + ACTION_DELTAS[v], snap.goals[i])
-                drive[a] = 0 if v and arrives else v
+            # the driver's moves, arrivals held back
+            drive = {a: 0 if _arrives(snap, a, v) else v for a, v in actions[driver].items()}
             observations, _, _, _, infos = env.step(drive)
     env.close()
     torch.set_num_threads(before)
