@@ -133,6 +133,11 @@ def main() -> None:
                         help="with --decode sample: draw only among moves this likely")  # fmt: skip
     parser.add_argument("--hold-sealing", action="store_true",
                         help="hold back arrivals that wall another bead off its goals")  # fmt: skip
+    parser.add_argument("--make-way", type=int, default=0, metavar="STEPS",
+                        help="with --hold-sealing: a held bead makes way for the bead it "
+                        "would cut off, for up to STEPS steps")  # fmt: skip
+    parser.add_argument("--workspace-paths", action="store_true",
+                        help="path features over the workspace's static map")  # fmt: skip
     parser.add_argument("--eval-beads", default="13,19,25",
                         help="bead counts of the rollouts, comma-separated")  # fmt: skip
     parser.add_argument("--no-shipped", action="store_true",
@@ -146,6 +151,10 @@ def main() -> None:
             options["min_prob"] = args.min_prob
     if args.hold_sealing:
         options["hold_sealing"] = True
+    if args.make_way:
+        options["make_way"] = args.make_way
+    if args.workspace_paths:
+        options["workspace_paths"] = True
     if args.eval_only is not None:
         evaluate_models(args.eval_only, args.eval_episodes, options, beads, not args.no_shipped)
         return

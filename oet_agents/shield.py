@@ -50,7 +50,7 @@ from oet_gym.task.grid import cell_centres
 from oet_gym.task.snapshot import ACTIVE, ARRIVED, TaskSnapshot
 from oet_gym.types import AgentID
 
-__all__ = ["ShieldedPolicy", "pair_limits", "sealing_arrivals", "violations"]
+__all__ = ["ShieldedPolicy", "goal_cuts_off", "pair_limits", "sealing_arrivals", "violations"]
 
 
 def _joint_move(
@@ -154,18 +154,54 @@ def _sealing(
     snapshot: TaskSnapshot, actions: Mapping[AgentID, int], free: np.ndarray | None = None
 ) -> tuple[set[AgentID], set[AgentID]]:
     """:func:`sealing_arrivals` split into (the arriving beads, the beads they cut off)."""
-    from scipy.ndimage import label
-
     from oet_agents.mapf import MAPFProblem
-    from oet_agents.mapf.problem import arrived_footprint
 
-    h, w = snapshot.grid_shape
     _, active, end = _joint_move(snapshot, actions)
     arriving = active & np.all(end == snapshot.goals, axis=1)
     if not arriving.any() or arriving.sum() == active.sum():
         return set(), set()
     if free is None:
         free = _free_by_type(snapshot, MAPFProblem)
+    return _cut_off(snapshot, active, arriving, end, free)
+
+
+def goal_cuts_off(
+    snapshot: TaskSnapshot, agent: AgentID, free: np.ndarray | None = None
+) -> set[AgentID]:
+    """The active beads that ``agent`` would wall off from their goals if it stood on its goal.
+
+    :func:`sealing_arrivals`'s test for a bead that is not next to its goal: ``agent`` as if
+    fixed on its goal now, every other bead where it stands. Empty when the beads are
+    already short of goals without it. ``free`` as in :func:`sealing_arrivals`.
+    """
+    from oet_agents.mapf import MAPFProblem
+
+    active = snapshot.status == ACTIVE
+    i = snapshot.index(agent)
+    if not active[i] or active.sum() < 2:
+        return set()
+    if free is None:
+        free = _free_by_type(snapshot, MAPFProblem)
+    end = np.array(snapshot.cells)
+    end[i] = snapshot.goals[i]
+    arriving = np.zeros(snapshot.n_agents, dtype=bool)
+    arriving[i] = True
+    return _cut_off(snapshot, active, arriving, end, free)[1]
+
+
+def _cut_off(
+    snapshot: TaskSnapshot,
+    active: np.ndarray,
+    arriving: np.ndarray,
+    end: np.ndarray,
+    free: np.ndarray,
+) -> tuple[set[AgentID], set[AgentID]]:
+    """(the arriving beads, the active ones they cut off) with the beads at ``end``."""
+    from scipy.ndimage import label
+
+    from oet_agents.mapf.problem import arrived_footprint
+
+    h, w = snapshot.grid_shape
     # the free cells once the arriving beads are fixed: the ones now less their footprints
     # (what MAPFProblem.from_snapshot of the state after the move gives, without the walls,
     # obstacles, debris and earlier arrivals done again)

@@ -488,6 +488,7 @@ def _train(args: argparse.Namespace) -> int:
             rollout_decode=args.rollout_decode,
             rollout_min_prob=args.rollout_min_prob,
             rollout_hold_sealing=args.rollout_hold_sealing,
+            rollout_make_way=args.rollout_make_way,
             progress=not args.quiet,
         )
     except TrainError as exc:
@@ -636,6 +637,14 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         "--rollout-hold-sealing",
         action="store_true",
         help="the rollouts hold back arrivals that wall another bead off from its goals",
+    )
+    tr.add_argument(
+        "--rollout-make-way",
+        type=int,
+        default=0,
+        metavar="STEPS",
+        help="with --rollout-hold-sealing: a held bead makes way for the bead it would wall "
+        "in, for up to STEPS steps (default 0: no)",
     )
     tr.add_argument(
         "--mask-logits",

@@ -824,3 +824,100 @@ def test_hold_sealing_is_refused_with_the_safe_decoding():
     model, _, _ = _sampling_state()
     with pytest.raises(ValueError, match="hold_sealing is for decode='argmax' or 'sample'"):
         IHVINGATPolicy(model, decode="safe", hold_sealing=True)
+
+
+def test_goal_cuts_off_names_the_beads_an_arrival_would_wall_in():
+    from oet_agents.shield import goal_cuts_off
+
+    _, _, snap = _gap_env()
+    a, b = snap.agent_ids  # a (ps10) next to the gap, its goal; b (ps15) must pass it
+    assert np.array_equal(snap.goals[snap.index(a)], (8, 6))
+    assert goal_cuts_off(snap, a) == {b}
+    assert goal_cuts_off(snap, b) == set()  # b's goal behind the wall walls in no one
+
+
+def _make_way_run(make_way, steps):
+    """The gap scene stepped with a's logits 'arrive, else stay' and b's 'stay'."""
+    from oet_agents.ihvin.decode import static_path
+
+    walls = tuple((r, 6) for r in range(16) if r != 8)
+    env = oet_gym.parallel_env(**dict(
+        SMALL, bead_counts=(1, 1, 0), obstacle_cells=walls, goal_assignment="off",
+        starts_um=(_um((8, 7)), _um((3, 12))), goals_um=(_um((8, 6)), _um((8, 2))),
+    ))  # fmt: skip
+    observations, infos = env.reset(seed=0)
+    snap = next(iter(infos.values()))["snapshot"]
+    a, b = snap.agent_ids
+    rows = np.full((2, 9), -3.0)
+    rows[0, int(Action.LEFT)], rows[0, 0] = 9.0, 3.0  # a: arrive, else stay
+    rows[1, 0] = 9.0  # b: stay
+    policy = IHVINGATPolicy(
+        _fixed_logits_model(rows), jit=False, hold_sealing=True, make_way=make_way
+    )
+    path = static_path(snap, b, free_cells(snap))
+    cells, moves = [], []
+    for _ in range(steps):
+        actions = policy.act(observations, infos)
+        moves.append(actions[a])
+        observations, _, _, _, infos = env.step(actions)
+        snap = next(iter(infos.values()))["snapshot"]
+        cells.append(snap.cells[snap.index(a)].copy())
+    return snap, path, cells, moves, policy
+
+
+def test_make_way_takes_a_held_bead_off_the_path_of_the_bead_it_would_wall_in():
+    from oet_agents.shield import pair_limits
+
+    snap, path, cells, moves, policy = _make_way_run(make_way=30, steps=12)
+    a, b = snap.agent_ids
+    assert moves[0] == 0  # held back: its only other move is to stay
+    assert all(m != int(Action.LEFT) for m in moves)  # it never arrives and seals
+    reach = pair_limits(snap, policy.margin_um)[0, 1] / snap.cell_um
+    off = [bool((np.hypot(*(path - c).T) >= reach).all()) for c in cells]
+    assert not off[0] and off[-1]  # from on b's path (a stands in it) to a siding
+    first = off.index(True)
+    assert all(off[first:])  # and it waits there
+    assert policy._making == {a: (b, 1)}
+    # without the rule it stays next to its goal, in b's way
+    _, _, still, moves, _ = _make_way_run(make_way=0, steps=4)
+    assert moves == [0, 0, 0, 0] and all(np.array_equal(c, (8, 7)) for c in still)
+
+
+def test_make_way_ends_after_its_steps():
+    _, _, cells, moves, _ = _make_way_run(make_way=3, steps=8)
+    # held at step 1, away for steps 2-4, then its logits again: left (no arrival from
+    # there) until the wall stops it, where it stays
+    assert moves[0] == 0 and any(moves[1:4])
+    assert not any(moves[4:6]) and all(np.array_equal(c, cells[3]) for c in cells[3:6])
+
+
+def test_make_way_needs_hold_sealing():
+    model, _, _ = _sampling_state()
+    with pytest.raises(ValueError, match="make_way needs hold_sealing=True"):
+        IHVINGATPolicy(model, decode="sample", make_way=5)
+    with pytest.raises(ValueError, match="make_way must be an int >= 0"):
+        IHVINGATPolicy(model, decode="sample", hold_sealing=True, make_way=-1)
+
+
+def test_workspace_paths_feed_the_snapshot_s_free_cells_to_the_path_features():
+
+    seen = []
+
+    class Spy(IHVINGAT):
+        def forward(self, *args, **kwargs):
+            seen.append(kwargs.get("workspace_free"))
+            return super().forward(*args, **kwargs)
+
+    model = Spy(IHVINGATConfig(grid_shape=(16, 16), n_types=3, reward_hidden=4,
+                               q_channels=4, vi_iterations=(2, 2, 2), resnet_stem=4,
+                               resnet_bottleneck=4, resnet_out=8, node_dim=8,
+                               graph_dim=8, attention_dim=4, path_features=True))  # fmt: skip
+    observations, infos, snap = _gap_env()  # a wall the beads' maps do not show whole
+    known = free_cells(snap)[[int(snap.agent_types[snap.index(a)]) for a in observations]]
+    assert not known.all()
+    IHVINGATPolicy(model, jit=False, workspace_paths=True).act(observations, infos)
+    IHVINGATPolicy(model, jit=False).act(observations, infos)
+    assert len(seen) == 2 and seen[1] is None
+    np.testing.assert_array_equal(seen[0].numpy(), known[None])
+    with pytest.raises(ValueError, match="workspace_paths needs a model with path features"):
+        IHVINGATPolicy(_sampling_state()[0], workspace_paths=True)

@@ -133,6 +133,56 @@ def test_a_goal_beyond_the_map_and_a_way_it_does_not_show_still_have_a_path() ->
     assert features(static, (2, 2), (13, 13))[N_ACTIONS + 2] == 0.0
 
 
+def test_workspace_free_shows_the_part_of_the_wall_the_map_does_not() -> None:
+    # As above: bead at (2, 2), goal (13, 13), a wall along workspace row 6. The map shows
+    # its columns 0..9; the workspace map says it runs on to column 14, the gap at 15.
+    static = torch.zeros(1, 16, 16)
+    static[0, :6, :] = static[0, :, :6] = 1.0
+    static[0, 12, 6:] = 1.0
+    known = np.ones((1, 16, 16), dtype=bool)
+    known[0, 6, :15] = False
+    pos, goal = torch.tensor([[2.0, 2.0]]), torch.tensor([[13.0, 13.0]])
+    guess = path_features(static, pos, goal)[0]
+    assert guess[N_ACTIONS] * 16 == 8 + 7  # through column 10, taken as free
+    f = path_features(static, pos, goal, torch.from_numpy(known))[0]
+    target = np.zeros_like(known)
+    target[0, 13, 13] = True
+    # the breadth-first search on the workspace map itself: 13 moves to (6, 15), 7 on
+    truth = path_steps(known, target, (2, 2))[0]
+    assert truth[0] == 13 + 7 and f[N_ACTIONS] * 16 == truth[0]
+    np.testing.assert_array_equal(f[:N_ACTIONS].numpy(), np.where(truth >= 0, truth[0] - truth,
+                                                                  BLOCKED_PROGRESS))  # fmt: skip
+    assert f[N_ACTIONS + 1] * 16 == 20 - 11 and f[N_ACTIONS + 2] == 1.0
+    # the workspace map walls the goal off: out of reach
+    known[0, 6, 15] = False
+    assert path_features(static, pos, goal, torch.from_numpy(known))[0, N_ACTIONS + 2] == 0.0
+    with pytest.raises(ValueError, match=r"workspace_free must be \(1, 16, 16\), got \(1, 8, 8\)"):
+        path_features(static, pos, goal, torch.ones(1, 8, 8, dtype=torch.bool))
+
+
+def test_workspace_free_changes_nothing_where_the_map_shows_the_whole_workspace() -> None:
+    rng = np.random.default_rng(6)
+    static = torch.from_numpy((rng.random((5, 16, 16)) > 0.7).astype(np.float32))
+    goals = torch.from_numpy(rng.integers(0, 16, (5, 2))).float()
+    pos = torch.full((5, 2), 8.0)
+    known = torch.from_numpy(rng.random((5, 16, 16)) > 0.5)
+    torch.testing.assert_close(path_features(static, pos, goals, known),
+                               path_features(static, pos, goals))  # fmt: skip
+
+
+def test_the_model_takes_workspace_free_per_bead() -> None:
+    model = IHVINGAT(PATHS).eval()
+    x = scene(3)
+    with torch.no_grad():
+        plain = model(**x)
+        free = model(**x, workspace_free=torch.ones(1, 3, 16, 16, dtype=torch.bool))
+        walled = model(**x, workspace_free=torch.zeros(1, 3, 16, 16, dtype=torch.bool))
+    assert free.shape == plain.shape == walled.shape == (1, 3, N_ACTIONS)
+    assert not torch.equal(walled, plain)  # nothing free beyond the maps: no path
+    with pytest.raises(ValueError, match=r"workspace_free must be \(1, 3, 16, 16\)"):
+        model(**x, workspace_free=torch.ones(1, 2, 16, 16, dtype=torch.bool))
+
+
 def test_at_the_workspace_centre_the_path_is_the_map_s() -> None:
     rng = np.random.default_rng(5)
     static = (rng.random((5, 16, 16)) > 0.7).astype(np.float32)

@@ -191,12 +191,14 @@ def test_cli_train(data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str
     args += ["--batch-size", "16", "--val-cases", "1", "--quiet", "--model", json.dumps(SMALL)]
     args += ["--targets", "safe-ties", "--unsafe-weight", "0.5", "--mask-logits"]
     args += ["--rollout-decode", "sample", "--rollout-min-prob", "0.05", "--rollout-hold-sealing"]
+    args += ["--rollout-make-way", "12"]
     assert main(args) == 0
     assert "best epoch 1" in capsys.readouterr().out
     saved = torch.load(out / "last.pt", weights_only=False)["config"]
     objective = (saved["targets"], saved["unsafe_weight"], saved["mask_logits"])
     assert objective == ("safe-ties", 0.5, True) and saved["rollout_decode"] == "sample"
     assert saved["rollout_min_prob"] == 0.05 and saved["rollout_hold_sealing"] is True
+    assert saved["rollout_make_way"] == 12
     assert main([*args[:6], "2", *args[7:], "--resume"]) == 0
     assert IHVINGATPolicy.load(out / "best.pt").model.config.grid_shape == (16, 16)
     # --init-buffer (repeatable) reaches the config
@@ -492,6 +494,10 @@ def test_sampled_dagger_rollouts_are_seeded_and_leave_the_greedy_path(data: Path
         TrainConfig(data=str(data), out="x", rollout_min_prob=0.1)
     with pytest.raises(TrainError, match=r"rollout_min_prob 1\.0: expected a number in \[0, 1\)"):
         TrainConfig(data=str(data), out="x", rollout_decode="sample", rollout_min_prob=1.0)
+    with pytest.raises(TrainError, match="rollout_make_way 5 needs rollout_hold_sealing"):
+        TrainConfig(data=str(data), out="x", rollout_make_way=5)
+    with pytest.raises(TrainError, match=r"rollout_make_way -1: expected an int >= 0"):
+        TrainConfig(data=str(data), out="x", rollout_hold_sealing=True, rollout_make_way=-1)
 
 
 def test_rollouts_run_the_policy_with_hold_sealing(data: Path, monkeypatch) -> None:
@@ -499,20 +505,20 @@ def test_rollouts_run_the_policy_with_hold_sealing(data: Path, monkeypatch) -> N
     from oet_agents.dataset import load_manifest
     from oet_agents.ihvin.policy import IHVINGATPolicy
 
-    made: list[bool] = []
+    made: list[tuple[bool, int]] = []
 
     def policy(model, **kwargs):
-        made.append(kwargs["hold_sealing"])
+        made.append((kwargs["hold_sealing"], kwargs["make_way"]))
         return IHVINGATPolicy(model, **kwargs)
 
     monkeypatch.setattr(train_module, "IHVINGATPolicy", policy)
     spec = GenerationSpec.from_dict(load_manifest(data)["generator"])
     model = IHVINGAT(IHVINGATConfig(grid_shape=(16, 16), **SMALL))
     scenes = train_module.dagger_scenes(model, spec, 0, 0, 1, "ecbs", time_limit_s=0.5,
-                                        max_steps=2, hold_sealing=True)  # fmt: skip
+                                        max_steps=2, hold_sealing=True, make_way=5)  # fmt: skip
     train_module.validation_success(model, spec, 1, "sample", 0.05, hold_sealing=True)
     train_module.validation_success(model, spec, 1)
-    assert scenes and made == [True, True, False]
+    assert scenes and made == [(True, 5), (True, 0), (False, 0)]
 
 
 def test_init_buffers_carry_earlier_dagger_states_and_bad_ones_are_named(

@@ -537,7 +537,9 @@ def path_steps(free: np.ndarray, goal: np.ndarray, centre: tuple[int, int]) -> n
     return steps
 
 
-def path_features(static: Tensor, positions: Tensor, goals: Tensor) -> Tensor:
+def path_features(
+    static: Tensor, positions: Tensor, goals: Tensor, workspace_free: Tensor | None = None
+) -> Tensor:
     """``(M, N_PATH_FEATURES)`` static-path features of target-centred maps.
 
     The shortest path runs on a canvas twice the map's size around the bead, which holds
@@ -559,11 +561,20 @@ def path_features(static: Tensor, positions: Tensor, goals: Tensor) -> Tensor:
     path prior like this to the logits; here the model gets it as an input and learns how
     to use it.
 
+    With ``workspace_free`` the rest of the workspace is what it says instead of free:
+    the canvas then holds the true static map, and a bead whose map hides a wall near the
+    workspace's edge is not led to it and back. (A bead's map is centred on it, so a bead
+    off the centre does not see the far edge of the workspace.)
+
     Args:
         static: ``(M, H, W)`` maps, the bead at ``(H // 2, W // 2)``; the workspace is
             ``H × W`` too (``W`` <= 32, so that the canvas fits :func:`path_steps`).
         positions: ``(M, 2)`` bead cells (row, col) in the workspace.
         goals: ``(M, 2)`` goal cells in the workspace.
+        workspace_free: ``(M, H, W)`` bool, in workspace cells: where each bead may stand
+            around the static obstacles and the arrived beads (the planners' free cells,
+            :func:`oet_agents.ihvin.decode.free_cells` of its type); None: the part its
+            map does not show is taken as free.
     """
     m, h, w = static.shape
     pos = positions.detach().cpu().round().to(torch.int64).numpy()
@@ -572,8 +583,20 @@ def path_features(static: Tensor, positions: Tensor, goals: Tensor) -> Tensor:
     ys, xs = np.arange(2 * h), np.arange(2 * w)
     in_rows = (ys[None] >= h - pos[:, :1]) & (ys[None] < 2 * h - pos[:, :1])
     in_cols = (xs[None] >= w - pos[:, 1:]) & (xs[None] < 2 * w - pos[:, 1:])
-    free = in_rows[:, :, None] & in_cols[:, None, :]
+    inside = in_rows[:, :, None] & in_cols[:, None, :]
     r0, c0 = h - h // 2, w - w // 2  # where the map's (0, 0) lies on the canvas
+    if workspace_free is None:
+        free = inside
+    else:
+        if tuple(workspace_free.shape) != (m, h, w):
+            raise ValueError(
+                f"workspace_free must be ({m}, {h}, {w}), got {tuple(workspace_free.shape)}"
+            )
+        rows = np.clip(ys[None] - h + pos[:, :1], 0, h - 1)  # (M, 2H) workspace rows
+        cols = np.clip(xs[None] - w + pos[:, 1:], 0, w - 1)
+        known = workspace_free.detach().cpu().numpy().astype(bool)
+        free = known[np.arange(m)[:, None, None], rows[:, :, None], cols[:, None, :]] & inside
+        free[:, r0 : r0 + h, c0 : c0 + w] = inside[:, r0 : r0 + h, c0 : c0 + w]
     free[:, r0 : r0 + h, c0 : c0 + w] &= static.detach().cpu().numpy() <= 0.5
     free[:, h, w] = True  # where the bead stands
     target = np.zeros_like(free)
@@ -845,6 +868,7 @@ class IHVINGAT(nn.Module):
         mask: Tensor | None = None,
         safe_distances: Tensor | None = None,
         goals: Tensor | None = None,
+        workspace_free: Tensor | None = None,
     ) -> Tensor:
         """Action logits ``(B, N, 9)`` for every bead of every scene, in one pass.
 
@@ -857,6 +881,10 @@ class IHVINGAT(nn.Module):
                 variants.
             goals: ``(B, N, 2)`` goal cells (row, col); required with
                 ``config.path_features``, else unused.
+            workspace_free: ``(B, N, H, W)`` bool, with ``config.path_features``: each
+                bead's free cells over the whole workspace, for the part of the workspace
+                its map does not show (:func:`path_features`); None: taken as free, as in
+                training.
 
         Returns:
             Logits over :class:`oet_gym.actions.Action`; 0 for padding beads.
@@ -870,9 +898,13 @@ class IHVINGAT(nn.Module):
         afterwards (OpenMP's wait policy), where the second chunk of beads has to run.
         """
         if not self._compiled():
-            return self._forward(maps, positions, types, mask, safe_distances, goals, threads=1)
+            return self._forward(
+                maps, positions, types, mask, safe_distances, goals, workspace_free, threads=1
+            )
         with _IntraOpThreads(1) as threads:
-            return self._forward(maps, positions, types, mask, safe_distances, goals, threads)
+            return self._forward(
+                maps, positions, types, mask, safe_distances, goals, workspace_free, threads
+            )
 
     def _forward(
         self,
@@ -882,6 +914,7 @@ class IHVINGAT(nn.Module):
         mask: Tensor | None,
         safe_distances: Tensor | None,
         goals: Tensor | None,
+        workspace_free: Tensor | None,
         threads: int,
     ) -> Tensor:
         c = self.config
@@ -919,16 +952,9 @@ class IHVINGAT(nn.Module):
             raise ValueError(f"types must lie in [0, {t}), got {real_types.unique().tolist()}")
         pos = positions.to(maps.dtype)
         types = types.long().masked_fill(~mask, 0)  # padding may carry any type
-        extra = None
-        if c.static_map or c.path_features:
-            static = static_occupancy(maps, pos, types, mask, safe_distances)
-            if c.path_features:
-                if goals is None or tuple(goals.shape) != (b, n, 2):
-                    got = None if goals is None else tuple(goals.shape)
-                    raise ValueError(f"path_features needs goals ({b}, {n}, 2), got {got}")
-                extra = path_features(static[mask], positions[mask], goals[mask])
-            if c.static_map:
-                maps = torch.cat([maps, static[:, :, None]], dim=2)
+        maps, extra = self._static_inputs(
+            maps, pos, types, mask, safe_distances, positions, goals, workspace_free
+        )
         feats = self.node_features(maps[mask], threads, extra)
         nodes = feats.new_zeros(b, n, feats.shape[-1])
         nodes[mask] = feats
@@ -941,6 +967,40 @@ class IHVINGAT(nn.Module):
         if head is None:  # unreachable: every graph variant builds a head
             raise RuntimeError("graph variant without an output head")
         return head(x) * mask[:, :, None]
+
+    def _static_inputs(
+        self,
+        maps: Tensor,
+        pos: Tensor,
+        types: Tensor,
+        mask: Tensor,
+        safe_distances: Tensor,
+        positions: Tensor,
+        goals: Tensor | None,
+        workspace_free: Tensor | None,
+    ) -> tuple[Tensor, Tensor | None]:
+        """``maps`` with the static map stacked (``static_map``) and the path features."""
+        c = self.config
+        b, n = maps.shape[:2]
+        extra = None
+        if c.static_map or c.path_features:
+            static = static_occupancy(maps, pos, types, mask, safe_distances)
+            if c.path_features:
+                if goals is None or tuple(goals.shape) != (b, n, 2):
+                    got = None if goals is None else tuple(goals.shape)
+                    raise ValueError(f"path_features needs goals ({b}, {n}, 2), got {got}")
+                known = None
+                if workspace_free is not None:
+                    if tuple(workspace_free.shape) != (b, n, *c.grid_shape):
+                        raise ValueError(
+                            f"workspace_free must be ({b}, {n}, {c.grid_shape[0]}, "
+                            f"{c.grid_shape[1]}), got {tuple(workspace_free.shape)}"
+                        )
+                    known = workspace_free[mask]
+                extra = path_features(static[mask], positions[mask], goals[mask], known)
+            if c.static_map:
+                maps = torch.cat([maps, static[:, :, None]], dim=2)
+        return maps, extra
 
     def action_probabilities(self, *args: Tensor | None, **kwargs: Tensor | None) -> Tensor:
         """Softmax of :meth:`forward` over the nine actions (uniform for padding beads)."""

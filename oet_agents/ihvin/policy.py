@@ -128,6 +128,8 @@ class IHVINGATPolicy:
         min_prob: float = 0.0,
         prior_thread: bool = True,
         hold_sealing: bool = False,
+        make_way: int = 0,
+        workspace_paths: bool = False,
     ) -> None:
         """Wrap ``model`` (put in eval mode; it is not copied).
 
@@ -209,12 +211,29 @@ class IHVINGATPolicy:
                 next most likely (argmax), or the same draw without that move (sample).
                 A one-step reachability check on the static map and the arrived beads, no
                 search and no expert; the safe decoding always does it.
+            make_way: With ``hold_sealing``: a bead held back that way makes way, for up
+                to ``make_way`` steps, for the nearest bead its arrival would cut off: its
+                moves are scored towards the nearest cell that keeps r_s from that bead's
+                shortest static path (:func:`~oet_agents.ihvin.decode.give_way_scores`,
+                around its own goal), where it waits, until that bead has arrived or the
+                held bead's arrival would no longer cut it off
+                (:func:`oet_agents.shield.goal_cuts_off`).
+                A held bead otherwise tends to wait next to its goal, in the way of the
+                bead it must let through first (0: no).
+            workspace_paths: For a model with ``path_features``: compute them over the
+                workspace's static map (the snapshot's free cells, which the camera sees
+                whole) where the bead's own map, centred on the bead, does not reach,
+                instead of taking that part as free as in training
+                (:func:`~oet_agents.ihvin.model.path_features`). Without it a bead off
+                the centre can be led towards a wall it cannot see, and back.
 
         Raises:
             ValueError: for an unknown ``decode`` or ``order``, a negative margin, noise,
                 prior, yield or arrival cost, a temperature that is not > 0, a
                 ``path_prior`` without ``decode="safe"``, ``hold_sealing`` with
-                ``decode="safe"`` (it is part of that decoding), or a
+                ``decode="safe"`` (it is part of that decoding), ``make_way`` without
+                ``hold_sealing`` or not an int >= 0, ``workspace_paths`` for a model
+                without path features, or a
                 ``stall_patience`` that is not a positive int or None.
         """
         from oet_agents.ihvin.decode import ORDERS
@@ -234,15 +253,11 @@ class IHVINGATPolicy:
         ):
             raise ValueError(f"IHVINGATPolicy: stall_patience must be a positive int or "
                              f"None, got {stall_patience!r}")  # fmt: skip
-        if not isinstance(yield_horizon, int) or yield_horizon < 0:
-            raise ValueError(f"IHVINGATPolicy: yield_horizon must be an int >= 0, "
-                             f"got {yield_horizon!r}")  # fmt: skip
-        if not isinstance(push_depth, int) or push_depth < 0:
-            raise ValueError(f"IHVINGATPolicy: push_depth must be an int >= 0, "
-                             f"got {push_depth!r}")  # fmt: skip
-        if not isinstance(give_way, int) or give_way < 0:
-            raise ValueError(f"IHVINGATPolicy: give_way must be an int >= 0, "
-                             f"got {give_way!r}")  # fmt: skip
+        counts = {"yield_horizon": yield_horizon, "push_depth": push_depth,
+                  "give_way": give_way, "make_way": make_way}  # fmt: skip
+        for name, value in counts.items():
+            if not isinstance(value, int) or value < 0:
+                raise ValueError(f"IHVINGATPolicy: {name} must be an int >= 0, got {value!r}")
         if give_way and (decode != "safe" or stall_patience is None):
             raise ValueError("IHVINGATPolicy: give_way needs decode='safe' and a stall rule "
                              f"(stall_patience), got decode={decode!r}, "
@@ -259,6 +274,12 @@ class IHVINGATPolicy:
         if hold_sealing and decode == "safe":
             raise ValueError("IHVINGATPolicy: hold_sealing is for decode='argmax' or "
                              "'sample'; decode='safe' always holds sealing arrivals")  # fmt: skip
+        if make_way and not hold_sealing:
+            raise ValueError("IHVINGATPolicy: make_way needs hold_sealing=True (it is what "
+                             "a bead held back for sealing does)")  # fmt: skip
+        if workspace_paths and not getattr(getattr(model, "config", None), "path_features", False):
+            raise ValueError("IHVINGATPolicy: workspace_paths needs a model with path features "
+                             "(IHVINGATConfig.path_features)")  # fmt: skip
         self.model = model.eval()
         self.jit = jit  # set to False if compiling fails on this platform
         self.decode = decode
@@ -277,6 +298,8 @@ class IHVINGATPolicy:
         self.min_prob = float(min_prob)
         self.prior_thread = bool(prior_thread)
         self.hold_sealing = bool(hold_sealing)
+        self.make_way = int(make_way)
+        self.workspace_paths = bool(workspace_paths)
         self.reset()
 
     @classmethod
@@ -298,6 +321,8 @@ class IHVINGATPolicy:
         self._graphs: dict = {}  # move graphs and distance fields, per type and free mask
         self._free: dict = {}  # the free cells of the last arrival state (free_cells)
         self._giving = _GiveWay(self.give_way, self.yield_horizon, self.margin_um)
+        self._making: dict[AgentID, tuple[AgentID, int]] = {}  # held bead -> (for whom, since)
+        self._step = 0
 
     def _stalled(self, snapshot: Any, agents: list[AgentID]) -> np.ndarray:
         """Per agent: steps without a new best distance to its goal, if stalled, else 0.
@@ -419,30 +444,103 @@ class IHVINGATPolicy:
 
     def _unseal(
         self, snapshot: Any, active: list[AgentID], keys: np.ndarray, chosen: dict[AgentID, int]
-    ) -> dict[AgentID, int]:
+    ) -> tuple[dict[AgentID, int], set[AgentID]]:
         """``chosen`` with each arrival that seals a goal off replaced (``hold_sealing``).
 
         ``keys`` (``(len(active), 9)``, ``-inf`` for a forbidden move) are what the
         decoding took the argmax of; a sealing arrival's key is dropped and the bead takes
         the argmax of the rest, up to :data:`~oet_agents.ihvin.decode.SEALING_RETRIES`
         times (the beads' new moves can seal in turn); arrivals still sealing then stay.
+        Also returns the beads held back.
         """
         from oet_agents.ihvin.decode import SEALING_RETRIES, _sealing_arrivals, free_cells
 
         free = free_cells(snapshot, self._free)
         keys = keys.copy()
         where = {a: k for k, a in enumerate(active)}
+        held: set[AgentID] = set()
         for _ in range(SEALING_RETRIES):
             sealing = _sealing_arrivals(snapshot, chosen, free)
             if not sealing:
-                return chosen
+                return chosen, held
+            held.update(sealing)
             chosen = dict(chosen)
             for a in sealing:
                 k = where[a]
                 keys[k, chosen[a]] = -np.inf
                 chosen[a] = int(keys[k].argmax()) if np.isfinite(keys[k]).any() else 0
         sealing = _sealing_arrivals(snapshot, chosen, free)
-        return {a: (0 if a in sealing else v) for a, v in chosen.items()}
+        return {a: (0 if a in sealing else v) for a, v in chosen.items()}, held
+
+    def _sealing_rules(
+        self,
+        snapshot: Any,
+        active: list[AgentID],
+        allowed: np.ndarray,
+        keys: np.ndarray,
+        chosen: dict[AgentID, int],
+    ) -> dict[AgentID, int]:
+        """``hold_sealing`` and ``make_way`` on the decoded ``chosen`` (``keys``: its keys)."""
+        if self.make_way and self._making:
+            chosen = self._make_way(snapshot, active, allowed, chosen)
+            # a bead that makes way keeps its siding move, unless that arrives and seals
+            for a in self._making:
+                if a in chosen:
+                    keys[active.index(a)] = np.where(
+                        np.arange(keys.shape[1]) == chosen[a], 0.0, -np.inf
+                    )
+        chosen, held = self._unseal(snapshot, active, keys, chosen)
+        if self.make_way and held:
+            self._start_making_way(snapshot, held)
+        return chosen
+
+    def _make_way(
+        self, snapshot: Any, active: list[AgentID], allowed: np.ndarray, chosen: dict[AgentID, int]
+    ) -> dict[AgentID, int]:
+        """``chosen`` with the beads that make way (``make_way``) moved off the others' paths.
+
+        First drops the beads whose turn is over (it, or the bead it makes way for, no
+        longer active; ``make_way`` steps done; its arrival no longer cuts that bead off).
+        """
+        from oet_agents.ihvin.decode import free_cells, give_way_scores, static_path
+        from oet_agents.shield import goal_cuts_off
+
+        free = free_cells(snapshot, self._free)
+        rows = {a: k for k, a in enumerate(active)}
+        chosen = dict(chosen)
+        for a, (b, since) in list(self._making.items()):
+            if (
+                a not in rows
+                or b not in rows
+                or self._step - since >= self.make_way
+                or b not in goal_cuts_off(snapshot, a, free)
+            ):
+                del self._making[a]
+                continue
+            # around its own goal: arriving there is what would wall b in
+            i = snapshot.index(a)
+            around = np.array(free)
+            around[int(snapshot.agent_types[i]), snapshot.goals[i, 0], snapshot.goals[i, 1]] = False
+            path = static_path(snapshot, b, free, self._graphs)
+            sc = give_way_scores(snapshot, a, b, path, around, self.margin_um)
+            sc[~allowed[rows[a]]] = -np.inf
+            if np.isfinite(sc).any():
+                chosen[a] = int(sc.argmax())
+        return chosen
+
+    def _start_making_way(self, snapshot: Any, held: set[AgentID]) -> None:
+        """Each bead held back this step makes way for the nearest bead it would cut off."""
+        from oet_agents.ihvin.decode import free_cells
+        from oet_agents.shield import goal_cuts_off
+
+        free = free_cells(snapshot, self._free)
+        for a in sorted(held - set(self._making)):
+            cut = goal_cuts_off(snapshot, a, free)
+            if not cut:
+                continue  # held with another arrival of the step; alone it seals nothing
+            here = snapshot.cells[snapshot.index(a)]
+            b = min(cut, key=lambda c: (np.abs(snapshot.cells[snapshot.index(c)] - here).max(), c))
+            self._making[a] = (b, self._step)
 
     def stats(self) -> dict[str, float]:
         """The counters as a dict (``oet_agents.evaluate`` stores it per episode)."""
@@ -475,6 +573,12 @@ class IHVINGATPolicy:
         if self.model.training:  # eval() walks every submodule, a cost on every step
             self.model.eval()
         inputs = inputs_from_env({a: observations[a] for a in active}, infos)
+        if self.workspace_paths:
+            from oet_agents.ihvin.decode import free_cells
+
+            kinds = snapshot.agent_types[[snapshot.index(a) for a in active]]
+            known = free_cells(snapshot, self._free)[kinds]
+            inputs["workspace_free"] = torch.from_numpy(np.ascontiguousarray(known))[None]
         masks = np.stack(
             [
                 np.asarray(infos[a].get("action_mask", observations[a]["action_mask"]))
@@ -507,9 +611,10 @@ class IHVINGATPolicy:
         elif self.decode == "safe":
             assert prepared is not None
             chosen = self._decode_safe(snapshot, active, logits, raw, prepared)
+        self._step += 1
         if self.hold_sealing:
             base = logits.numpy().astype(np.float64) if keys is None else keys
-            chosen = self._unseal(snapshot, active, base, chosen)
+            chosen = self._sealing_rules(snapshot, active, allowed.numpy(), base, chosen)
         self.actions_total += len(active)
         self.actions_replaced += sum(chosen[a] != greedy[a] for a in active)
         actions.update({a: int(v) for a, v in chosen.items()})

@@ -153,6 +153,9 @@ class TrainConfig:
         rollout_hold_sealing: The rollouts hold back the arrivals that wall another bead
             off from its goals (``IHVINGATPolicy(hold_sealing=True)``), so that the DAgger
             states include those of beads held next to their goals.
+        rollout_make_way: With ``rollout_hold_sealing``: a held bead makes way for up to
+            this many steps for the bead it would wall in (``IHVINGATPolicy(make_way=...)``;
+            0: no).
         progress: Show tqdm progress bars.
     """
 
@@ -184,6 +187,7 @@ class TrainConfig:
     rollout_decode: str = "argmax"
     rollout_min_prob: float = 0.0
     rollout_hold_sealing: bool = False
+    rollout_make_way: int = 0
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -211,6 +215,11 @@ class TrainConfig:
         if self.rollout_min_prob > 0 and self.rollout_decode != "sample":
             raise TrainError(f"rollout_min_prob {self.rollout_min_prob!r} needs "
                              f"rollout_decode 'sample', got {self.rollout_decode!r}")  # fmt: skip
+        if not isinstance(self.rollout_make_way, int) or self.rollout_make_way < 0:
+            raise TrainError(f"rollout_make_way {self.rollout_make_way!r}: expected an int >= 0")
+        if self.rollout_make_way and not self.rollout_hold_sealing:
+            raise TrainError(f"rollout_make_way {self.rollout_make_way!r} needs "
+                             "rollout_hold_sealing")  # fmt: skip
         if not (0 <= self.lr_min <= self.lr):
             raise TrainError(f"lr_min {self.lr_min!r}: expected 0 <= lr_min <= lr ({self.lr})")
 
@@ -623,11 +632,12 @@ def _case(spec: Any, seq: np.random.SeedSequence) -> tuple[dict[str, Any], int]:
 
 
 def validation_success(model: IHVINGAT, spec: Any, n_cases: int, decode: str = "argmax",
-                       min_prob: float = 0.0, hold_sealing: bool = False) -> float:  # fmt: skip
+                       min_prob: float = 0.0, hold_sealing: bool = False,
+                       make_way: int = 0) -> float:  # fmt: skip
     """Fraction of the first ``n_cases`` validation cases the raw policy solves.
 
-    ``decode``: ``"argmax"`` (greedy) or ``"sample"`` (seeded by each case; ``min_prob``
-    and ``hold_sealing``: :class:`IHVINGATPolicy`'s).
+    ``decode``: ``"argmax"`` (greedy) or ``"sample"`` (seeded by each case; ``min_prob``,
+    ``hold_sealing`` and ``make_way``: :class:`IHVINGATPolicy`'s).
     """
     import oet_gym
     from oet_agents import run_episode
@@ -635,7 +645,8 @@ def validation_success(model: IHVINGAT, spec: Any, n_cases: int, decode: str = "
 
     if n_cases <= 0:
         return math.nan
-    policy = IHVINGATPolicy(model, decode=decode, min_prob=min_prob, hold_sealing=hold_sealing)
+    policy = IHVINGATPolicy(model, decode=decode, min_prob=min_prob,
+                            hold_sealing=hold_sealing, make_way=make_way)  # fmt: skip
     wins = 0
     for i in range(n_cases):
         config, reset_seed = _case(spec, case_seed(spec.seed, "val", i))
@@ -666,17 +677,20 @@ def step_scene(
 def dagger_scenes(model: IHVINGAT, spec: Any, seed: int, rnd: int, n_cases: int,
                   expert_name: str, time_limit_s: float | None = None,
                   max_steps: int | None = None, decode: str = "argmax",
-                  min_prob: float = 0.0, hold_sealing: bool = False) -> list[Scene]:  # fmt: skip
+                  min_prob: float = 0.0, hold_sealing: bool = False,
+                  make_way: int = 0) -> list[Scene]:  # fmt: skip
     """Roll the raw policy out and relabel every visited step with the expert.
 
     ``time_limit_s`` is the expert's limit per step (None: the data set's), ``max_steps``
-    cuts each rollout short (None: the task's step limit), ``decode``, ``min_prob`` and
-    ``hold_sealing`` are the policy's (``"argmax"`` or ``"sample"``, seeded by each case).
+    cuts each rollout short (None: the task's step limit), ``decode``, ``min_prob``,
+    ``hold_sealing`` and ``make_way`` are the policy's (``"argmax"`` or ``"sample"``,
+    seeded by each case).
     """
     import oet_gym
     from oet_agents import make_policy, run_episode
 
-    policy = IHVINGATPolicy(model, decode=decode, min_prob=min_prob, hold_sealing=hold_sealing)
+    policy = IHVINGATPolicy(model, decode=decode, min_prob=min_prob,
+                            hold_sealing=hold_sealing, make_way=make_way)  # fmt: skip
     limit = spec.time_limit_s if time_limit_s is None else time_limit_s
     expert = make_policy(expert_name, time_limit_s=limit)
     scenes: list[Scene] = []
@@ -880,7 +894,8 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
 
         # Validation: rollout success, then the loss on the validation split.
         sr = validation_success(model, spec, config.val_cases, config.rollout_decode,
-                                config.rollout_min_prob, config.rollout_hold_sealing)  # fmt: skip
+                                config.rollout_min_prob, config.rollout_hold_sealing,
+                                config.rollout_make_way)  # fmt: skip
         val = validation_metrics(model, val_scenes, config.batch_size, *objective)
         val_loss, val_accuracy = val["loss"], val["accuracy"]
         record = {
@@ -903,7 +918,8 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
             new = dagger_scenes(model, spec, config.seed, epoch, config.dagger_cases,
                                 config.expert, config.dagger_time_limit_s,
                                 config.dagger_max_steps, config.rollout_decode,
-                                config.rollout_min_prob, config.rollout_hold_sealing)  # fmt: skip
+                                config.rollout_min_prob, config.rollout_hold_sealing,
+                                config.rollout_make_way)  # fmt: skip
             buffer.extend(new)
             record["dagger_scenes"] = len(new)
         history.append(record)
