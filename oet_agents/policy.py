@@ -127,8 +127,9 @@ def make_policy(name_or_path: str, **kwargs: Any) -> Policy:
     ``"ihvin-gat-sampled"`` the second shipped checkpoint
     (:data:`oet_agents.ihvin.policy.SHIPPED_SAMPLED`) with ``decode="sample"`` among the
     moves at least 5 % likely, its arrivals that would wall another bead off from its
-    goals drawn again (:data:`oet_agents.ihvin.policy.SAMPLED`): the raw policy with the
-    fewest losses.
+    goals drawn again and such a bead stepping off the other's way, the path features
+    over the whole workspace (:data:`oet_agents.ihvin.policy.SAMPLED`): the raw policy
+    with the fewest losses.
 
     Raises:
         ValueError: for an unknown name (the message lists the known ones), or a checkpoint

@@ -489,6 +489,7 @@ def _train(args: argparse.Namespace) -> int:
             rollout_min_prob=args.rollout_min_prob,
             rollout_hold_sealing=args.rollout_hold_sealing,
             rollout_make_way=args.rollout_make_way,
+            rollout_workspace_paths=args.rollout_workspace_paths,
             progress=not args.quiet,
         )
     except TrainError as exc:
@@ -645,6 +646,11 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         metavar="STEPS",
         help="with --rollout-hold-sealing: a held bead makes way for the bead it would wall "
         "in, for up to STEPS steps (default 0: no)",
+    )
+    tr.add_argument(
+        "--rollout-workspace-paths",
+        action="store_true",
+        help="the rollouts' path features see the whole workspace's static map",
     )
     tr.add_argument(
         "--mask-logits",

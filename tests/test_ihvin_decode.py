@@ -523,6 +523,7 @@ def test_the_sampled_checkpoint_ships_with_its_card_and_replays_a_seed():
     assert keys[0] == keys[1] and keys[0] != keys[2]  # seeded per episode
     assert make_policy("ihvin-gat-sampled", temperature=0.5).temperature == 0.5
     assert sampled.min_prob == SAMPLED["min_prob"] > 0 and sampled.hold_sealing
+    assert sampled.make_way == SAMPLED["make_way"] > 0 and sampled.workspace_paths
     assert make_policy("ihvin-gat-sampled", min_prob=0.0).min_prob == 0.0
 
 

@@ -188,17 +188,18 @@ def test_cli_train(data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str
 
     out = tmp_path / "cli"
     args = ["train", "--data", str(data), "--out", str(out), "--epochs", "1"]
-    args += ["--batch-size", "16", "--val-cases", "1", "--quiet", "--model", json.dumps(SMALL)]
+    model = json.dumps({**SMALL, "path_features": True})
+    args += ["--batch-size", "16", "--val-cases", "1", "--quiet", "--model", model]
     args += ["--targets", "safe-ties", "--unsafe-weight", "0.5", "--mask-logits"]
     args += ["--rollout-decode", "sample", "--rollout-min-prob", "0.05", "--rollout-hold-sealing"]
-    args += ["--rollout-make-way", "12"]
+    args += ["--rollout-make-way", "12", "--rollout-workspace-paths"]
     assert main(args) == 0
     assert "best epoch 1" in capsys.readouterr().out
     saved = torch.load(out / "last.pt", weights_only=False)["config"]
     objective = (saved["targets"], saved["unsafe_weight"], saved["mask_logits"])
     assert objective == ("safe-ties", 0.5, True) and saved["rollout_decode"] == "sample"
     assert saved["rollout_min_prob"] == 0.05 and saved["rollout_hold_sealing"] is True
-    assert saved["rollout_make_way"] == 12
+    assert saved["rollout_make_way"] == 12 and saved["rollout_workspace_paths"] is True
     assert main([*args[:6], "2", *args[7:], "--resume"]) == 0
     assert IHVINGATPolicy.load(out / "best.pt").model.config.grid_shape == (16, 16)
     # --init-buffer (repeatable) reaches the config
@@ -467,7 +468,9 @@ def test_dagger_rollouts_stop_at_dagger_max_steps(data: Path) -> None:
     assert all(np.array_equal(a.actions, b.actions) for a, b in zip(short, full[:3], strict=False))
 
 
-def test_sampled_dagger_rollouts_are_seeded_and_leave_the_greedy_path(data: Path) -> None:
+def test_sampled_dagger_rollouts_are_seeded_and_leave_the_greedy_path(
+    data: Path, tmp_path: Path
+) -> None:
     from oet_agents.dataset import load_manifest
     from oet_agents.ihvin.train import dagger_scenes
 
@@ -498,6 +501,8 @@ def test_sampled_dagger_rollouts_are_seeded_and_leave_the_greedy_path(data: Path
         TrainConfig(data=str(data), out="x", rollout_make_way=5)
     with pytest.raises(TrainError, match=r"rollout_make_way -1: expected an int >= 0"):
         TrainConfig(data=str(data), out="x", rollout_hold_sealing=True, rollout_make_way=-1)
+    with pytest.raises(TrainError, match="rollout_workspace_paths needs a model with path"):
+        train(_config(data, tmp_path / "wp", rollout_workspace_paths=True))
 
 
 def test_rollouts_run_the_policy_with_hold_sealing(data: Path, monkeypatch) -> None:
@@ -505,20 +510,21 @@ def test_rollouts_run_the_policy_with_hold_sealing(data: Path, monkeypatch) -> N
     from oet_agents.dataset import load_manifest
     from oet_agents.ihvin.policy import IHVINGATPolicy
 
-    made: list[tuple[bool, int]] = []
+    made: list[tuple[bool, int, bool]] = []
 
     def policy(model, **kwargs):
-        made.append((kwargs["hold_sealing"], kwargs["make_way"]))
+        made.append((kwargs["hold_sealing"], kwargs["make_way"], kwargs["workspace_paths"]))
         return IHVINGATPolicy(model, **kwargs)
 
     monkeypatch.setattr(train_module, "IHVINGATPolicy", policy)
     spec = GenerationSpec.from_dict(load_manifest(data)["generator"])
-    model = IHVINGAT(IHVINGATConfig(grid_shape=(16, 16), **SMALL))
+    model = IHVINGAT(IHVINGATConfig(grid_shape=(16, 16), path_features=True, **SMALL))
     scenes = train_module.dagger_scenes(model, spec, 0, 0, 1, "ecbs", time_limit_s=0.5,
-                                        max_steps=2, hold_sealing=True, make_way=5)  # fmt: skip
+                                        max_steps=2, hold_sealing=True, make_way=5,
+                                        workspace_paths=True)  # fmt: skip
     train_module.validation_success(model, spec, 1, "sample", 0.05, hold_sealing=True)
     train_module.validation_success(model, spec, 1)
-    assert scenes and made == [(True, 5), (True, 0), (False, 0)]
+    assert scenes and made == [(True, 5, True), (True, 0, False), (False, 0, False)]
 
 
 def test_init_buffers_carry_earlier_dagger_states_and_bad_ones_are_named(

@@ -65,9 +65,12 @@ GUIDED: dict[str, float | bool | int] = {
 #: masked softmax, among the moves at least 5 % likely (the rare draws that lost beads are
 #: cut; chosen on validation seeds 20000-20039, docs/ihvin_gat.md, *Cutting the unlikely
 #: moves*), and an arrival that would wall another bead off from its goals is drawn again
-#: without it (``hold_sealing``; docs/ihvin_gat.md, *Arrivals that seal a goal off*).
-SAMPLED: dict[str, str | float | bool] = {"decode": "sample", "min_prob": 0.05,
-                                          "hold_sealing": True}  # fmt: skip
+#: without it (``hold_sealing``; docs/ihvin_gat.md, *Arrivals that seal a goal off*); such
+#: a bead steps off the other bead's way for up to 20 steps (``make_way``), and the path
+#: features see the whole workspace (``workspace_paths``; docs/ihvin_gat.md, *Making way*).
+SAMPLED: dict[str, str | float | bool | int] = {"decode": "sample", "min_prob": 0.05,
+                                                "hold_sealing": True, "make_way": 20,
+                                                "workspace_paths": True}  # fmt: skip
 
 #: File name (in ``oet_agents/checkpoints/``) of the checkpoint that ships with the package:
 #: trained on the expert's actions, for the argmax, safe and guided decodings and the shield.

@@ -156,6 +156,8 @@ class TrainConfig:
         rollout_make_way: With ``rollout_hold_sealing``: a held bead makes way for up to
             this many steps for the bead it would wall in (``IHVINGATPolicy(make_way=...)``;
             0: no).
+        rollout_workspace_paths: The rollouts' path features see the whole workspace
+            (``IHVINGATPolicy(workspace_paths=True)``; needs a model with path features).
         progress: Show tqdm progress bars.
     """
 
@@ -188,6 +190,7 @@ class TrainConfig:
     rollout_min_prob: float = 0.0
     rollout_hold_sealing: bool = False
     rollout_make_way: int = 0
+    rollout_workspace_paths: bool = False
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -633,11 +636,11 @@ def _case(spec: Any, seq: np.random.SeedSequence) -> tuple[dict[str, Any], int]:
 
 def validation_success(model: IHVINGAT, spec: Any, n_cases: int, decode: str = "argmax",
                        min_prob: float = 0.0, hold_sealing: bool = False,
-                       make_way: int = 0) -> float:  # fmt: skip
+                       make_way: int = 0, workspace_paths: bool = False) -> float:  # fmt: skip
     """Fraction of the first ``n_cases`` validation cases the raw policy solves.
 
     ``decode``: ``"argmax"`` (greedy) or ``"sample"`` (seeded by each case; ``min_prob``,
-    ``hold_sealing`` and ``make_way``: :class:`IHVINGATPolicy`'s).
+    ``hold_sealing``, ``make_way`` and ``workspace_paths``: :class:`IHVINGATPolicy`'s).
     """
     import oet_gym
     from oet_agents import run_episode
@@ -646,7 +649,8 @@ def validation_success(model: IHVINGAT, spec: Any, n_cases: int, decode: str = "
     if n_cases <= 0:
         return math.nan
     policy = IHVINGATPolicy(model, decode=decode, min_prob=min_prob,
-                            hold_sealing=hold_sealing, make_way=make_way)  # fmt: skip
+                            hold_sealing=hold_sealing, make_way=make_way,
+                            workspace_paths=workspace_paths)  # fmt: skip
     wins = 0
     for i in range(n_cases):
         config, reset_seed = _case(spec, case_seed(spec.seed, "val", i))
@@ -678,19 +682,20 @@ def dagger_scenes(model: IHVINGAT, spec: Any, seed: int, rnd: int, n_cases: int,
                   expert_name: str, time_limit_s: float | None = None,
                   max_steps: int | None = None, decode: str = "argmax",
                   min_prob: float = 0.0, hold_sealing: bool = False,
-                  make_way: int = 0) -> list[Scene]:  # fmt: skip
+                  make_way: int = 0, workspace_paths: bool = False) -> list[Scene]:  # fmt: skip
     """Roll the raw policy out and relabel every visited step with the expert.
 
     ``time_limit_s`` is the expert's limit per step (None: the data set's), ``max_steps``
     cuts each rollout short (None: the task's step limit), ``decode``, ``min_prob``,
-    ``hold_sealing`` and ``make_way`` are the policy's (``"argmax"`` or ``"sample"``,
-    seeded by each case).
+    ``hold_sealing``, ``make_way`` and ``workspace_paths`` are the policy's (``"argmax"``
+    or ``"sample"``, seeded by each case).
     """
     import oet_gym
     from oet_agents import make_policy, run_episode
 
     policy = IHVINGATPolicy(model, decode=decode, min_prob=min_prob,
-                            hold_sealing=hold_sealing, make_way=make_way)  # fmt: skip
+                            hold_sealing=hold_sealing, make_way=make_way,
+                            workspace_paths=workspace_paths)  # fmt: skip
     limit = spec.time_limit_s if time_limit_s is None else time_limit_s
     expert = make_policy(expert_name, time_limit_s=limit)
     scenes: list[Scene] = []
@@ -829,6 +834,9 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
     model = IHVINGAT(IHVINGATConfig(**model_kwargs))
     if config.init is not None:
         model = _init_model(config.init, model.config)
+    if config.rollout_workspace_paths and not model.config.path_features:
+        raise TrainError("rollout_workspace_paths needs a model with path features "
+                         '(--model \'{"path_features": true}\')')  # fmt: skip
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     history: list[dict[str, Any]] = []
     best: dict[str, Any] | None = None
@@ -895,7 +903,8 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
         # Validation: rollout success, then the loss on the validation split.
         sr = validation_success(model, spec, config.val_cases, config.rollout_decode,
                                 config.rollout_min_prob, config.rollout_hold_sealing,
-                                config.rollout_make_way)  # fmt: skip
+                                config.rollout_make_way,
+                                config.rollout_workspace_paths)  # fmt: skip
         val = validation_metrics(model, val_scenes, config.batch_size, *objective)
         val_loss, val_accuracy = val["loss"], val["accuracy"]
         record = {
@@ -919,7 +928,8 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
                                 config.expert, config.dagger_time_limit_s,
                                 config.dagger_max_steps, config.rollout_decode,
                                 config.rollout_min_prob, config.rollout_hold_sealing,
-                                config.rollout_make_way)  # fmt: skip
+                                config.rollout_make_way,
+                                config.rollout_workspace_paths)  # fmt: skip
             buffer.extend(new)
             record["dagger_scenes"] = len(new)
         history.append(record)
