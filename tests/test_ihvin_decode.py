@@ -766,15 +766,19 @@ def _fixed_logits_model(rows):
     return Fixed()
 
 
-def _gap_env():
-    """Bead a (ps10) next to the wall's gap, its goal; bead b (ps15) must pass the gap."""
+def _gap_env(with_env=False):
+    """Bead a (ps10) next to the wall's gap, its goal; bead b (ps15) must pass the gap.
+
+    Returns (observations, infos, snapshot), and the env first if ``with_env``.
+    """
     walls = tuple((r, 6) for r in range(16) if r != 8)
     env = oet_gym.parallel_env(**dict(
         SMALL, bead_counts=(1, 1, 0), obstacle_cells=walls, goal_assignment="off",
         starts_um=(_um((8, 7)), _um((3, 12))), goals_um=(_um((8, 6)), _um((8, 2))),
     ))  # fmt: skip
     observations, infos = env.reset(seed=0)
-    return observations, infos, next(iter(infos.values()))["snapshot"]
+    out = observations, infos, next(iter(infos.values()))["snapshot"]
+    return (env, *out) if with_env else out
 
 
 @pytest.mark.parametrize("decode", ["argmax", "sample"])
@@ -841,13 +845,7 @@ def _make_way_run(make_way, steps):
     """The gap scene stepped with a's logits 'arrive, else stay' and b's 'stay'."""
     from oet_agents.ihvin.decode import static_path
 
-    walls = tuple((r, 6) for r in range(16) if r != 8)
-    env = oet_gym.parallel_env(**dict(
-        SMALL, bead_counts=(1, 1, 0), obstacle_cells=walls, goal_assignment="off",
-        starts_um=(_um((8, 7)), _um((3, 12))), goals_um=(_um((8, 6)), _um((8, 2))),
-    ))  # fmt: skip
-    observations, infos = env.reset(seed=0)
-    snap = next(iter(infos.values()))["snapshot"]
+    env, observations, infos, snap = _gap_env(with_env=True)
     a, b = snap.agent_ids
     rows = np.full((2, 9), -3.0)
     rows[0, int(Action.LEFT)], rows[0, 0] = 9.0, 3.0  # a: arrive, else stay
