@@ -953,7 +953,7 @@ class IHVINGAT(nn.Module):
         pos = positions.to(maps.dtype)
         types = types.long().masked_fill(~mask, 0)  # padding may carry any type
         maps, extra = self._static_inputs(
-            maps, pos, types, mask, safe_distances, positions, goals, workspace_free
+            maps, pos, types, mask, safe_distances, goals, workspace_free
         )
         feats = self.node_features(maps[mask], threads, extra)
         nodes = feats.new_zeros(b, n, feats.shape[-1])
@@ -975,7 +975,6 @@ class IHVINGAT(nn.Module):
         types: Tensor,
         mask: Tensor,
         safe_distances: Tensor,
-        positions: Tensor,
         goals: Tensor | None,
         workspace_free: Tensor | None,
     ) -> tuple[Tensor, Tensor | None]:
@@ -997,7 +996,7 @@ class IHVINGAT(nn.Module):
                             f"{c.grid_shape[1]}), got {tuple(workspace_free.shape)}"
                         )
                     known = workspace_free[mask]
-                extra = path_features(static[mask], positions[mask], goals[mask], known)
+                extra = path_features(static[mask], pos[mask], goals[mask], known)
             if c.static_map:
                 maps = torch.cat([maps, static[:, :, None]], dim=2)
         return maps, extra

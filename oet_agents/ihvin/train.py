@@ -226,6 +226,16 @@ class TrainConfig:
         if not (0 <= self.lr_min <= self.lr):
             raise TrainError(f"lr_min {self.lr_min!r}: expected 0 <= lr_min <= lr ({self.lr})")
 
+    def rollout_options(self) -> dict[str, Any]:
+        """The policy options of the validation and DAgger rollouts (``rollout_*``)."""
+        return {
+            "decode": self.rollout_decode,
+            "min_prob": self.rollout_min_prob,
+            "hold_sealing": self.rollout_hold_sealing,
+            "make_way": self.rollout_make_way,
+            "workspace_paths": self.rollout_workspace_paths,
+        }
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly dict (stored in the checkpoint)."""
         return dataclasses.asdict(self)
@@ -901,10 +911,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
             bar.set_postfix(loss=f"{total / count:.4f}")
 
         # Validation: rollout success, then the loss on the validation split.
-        sr = validation_success(model, spec, config.val_cases, config.rollout_decode,
-                                config.rollout_min_prob, config.rollout_hold_sealing,
-                                config.rollout_make_way,
-                                config.rollout_workspace_paths)  # fmt: skip
+        sr = validation_success(model, spec, config.val_cases, **config.rollout_options())
         val = validation_metrics(model, val_scenes, config.batch_size, *objective)
         val_loss, val_accuracy = val["loss"], val["accuracy"]
         record = {
@@ -926,10 +933,8 @@ def train(config: TrainConfig, *, resume: bool = False) -> TrainResult:
         if epoch < config.dagger_rounds:
             new = dagger_scenes(model, spec, config.seed, epoch, config.dagger_cases,
                                 config.expert, config.dagger_time_limit_s,
-                                config.dagger_max_steps, config.rollout_decode,
-                                config.rollout_min_prob, config.rollout_hold_sealing,
-                                config.rollout_make_way,
-                                config.rollout_workspace_paths)  # fmt: skip
+                                config.dagger_max_steps,
+                                **config.rollout_options())  # fmt: skip
             buffer.extend(new)
             record["dagger_scenes"] = len(new)
         history.append(record)
