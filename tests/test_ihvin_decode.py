@@ -876,7 +876,7 @@ def test_make_way_takes_a_held_bead_off_the_path_of_the_bead_it_would_wall_in():
     assert not off[0] and off[-1]  # from on b's path (a stands in it) to a siding
     first = off.index(True)
     assert all(off[first:])  # and it waits there
-    assert policy._making == {a: (b, 1)}
+    assert policy._making == {a: (b, 1, "seal")}
     # without the rule it stays next to its goal, in b's way
     _, _, still, moves, _ = _make_way_run(make_way=0, steps=4)
     assert moves == [0, 0, 0, 0] and all(np.array_equal(c, (8, 7)) for c in still)

@@ -612,6 +612,63 @@ def _descend(dist: np.ndarray, descent: list[int], u: int) -> list[int]:
     return path
 
 
+def near_path(
+    snapshot: TaskSnapshot,
+    agent: AgentID,
+    other: AgentID,
+    cells: np.ndarray,
+    other_path: np.ndarray,
+    margin_um: float = 1.0,
+) -> bool:
+    """Whether ``agent`` at one of ``cells`` (``(2,)`` or ``(K, 2)``) would come closer
+    than r_s + ``margin_um`` to a cell of ``other_path`` (``other``'s path;
+    :func:`give_way_scores`' siding test)."""
+    from oet_agents.shield import pair_limits
+
+    i, j = snapshot.index(agent), snapshot.index(other)
+    reach2 = (pair_limits(snapshot, margin_um)[i, j] / snapshot.cell_um) ** 2
+    at = np.asarray(cells).reshape(-1, 2)
+    gap = np.asarray(other_path)[None, :, :] - at[:, None, :]
+    return bool(((gap**2).sum(axis=2) < reach2).any())
+
+
+def keep_clear(
+    snapshot: TaskSnapshot,
+    chosen: dict[AgentID, int],
+    ruled: Sequence[AgentID],
+    margin_um: float = 1.0,
+) -> dict[AgentID, int]:
+    """``chosen`` with each move of ``ruled`` that conflicts turned into STOP.
+
+    A move of a bead in ``ruled`` (in that order) conflicts when it would bring its trap
+    closer than r_s + ``margin_um`` to another present bead's at any moment of the step,
+    with every active bead taking its move in ``chosen`` (the beads not in it, and those
+    arrived, stand). For the moves a rule chose rather than the model (``make_way``): a
+    rule should not walk into the beads it steps around.
+    """
+    from oet_agents.shield import pair_limits
+
+    present = np.flatnonzero((snapshot.status == ACTIVE) | (snapshot.status == ARRIVED))
+    cells = np.array(snapshot.cells)
+    start = cell_centres(cells, snapshot.cell_um)
+    for a, u in chosen.items():
+        i = snapshot.index(a)
+        if snapshot.status[i] == ACTIVE:
+            cells[i] += ACTION_DELTAS[int(u)]
+    end = cell_centres(cells, snapshot.cell_um)
+    limit = pair_limits(snapshot, margin_um)
+    out = dict(chosen)
+    for a in ruled:
+        i = snapshot.index(a)
+        if a not in out or out[a] == 0:
+            continue
+        others = present[present != i]
+        d = min_distance_during_moves(start[i], end[i], start[others], end[others])
+        if (d < limit[i, others]).any():
+            out[a], end[i] = 0, start[i]
+    return out
+
+
 def give_way_scores(
     snapshot: TaskSnapshot,
     agent: AgentID,

@@ -28,6 +28,7 @@ import torch
 from oet_agents.ihvin.inputs import inputs_from_env
 from oet_agents.ihvin.model import IHVINGAT
 from oet_agents.policy import snapshot_of
+from oet_gym.actions import ACTION_DELTAS
 from oet_gym.types import AgentID
 
 __all__ = [
@@ -42,6 +43,8 @@ __all__ = [
 ]
 
 _ACTIVE = 0
+#: The action of each one-cell move ``(drow, dcol)``.
+_ACTION_OF = {(int(r), int(c)): k for k, (r, c) in enumerate(ACTION_DELTAS)}
 
 #: The decodings :class:`IHVINGATPolicy` offers.
 DECODES = ("argmax", "sample", "safe")
@@ -67,9 +70,13 @@ GUIDED: dict[str, float | bool | int] = {
 #: moves*), and an arrival that would wall another bead off from its goals is drawn again
 #: without it (``hold_sealing``; docs/ihvin_gat.md, *Arrivals that seal a goal off*); such
 #: a bead steps off the other bead's way for up to 20 steps (``make_way``), and the path
-#: features see the whole workspace (``workspace_paths``; docs/ihvin_gat.md, *Making way*).
+#: features see the whole workspace (``workspace_paths``; docs/ihvin_gat.md, *Making way*);
+#: the bead made way for then takes its static path (``let_pass``), and the beads in the
+#: way of a bead stalled for 40 steps make way for it too (``unblock``; docs/ihvin_gat.md,
+#: *Letting the other bead pass*).
 SAMPLED: dict[str, str | float | bool | int] = {"decode": "sample", "min_prob": 0.05,
                                                 "hold_sealing": True, "make_way": 20,
+                                                "let_pass": True, "unblock": 40,
                                                 "workspace_paths": True}  # fmt: skip
 
 #: File name (in ``oet_agents/checkpoints/``) of the checkpoint that ships with the package:
@@ -132,6 +139,8 @@ class IHVINGATPolicy:
         prior_thread: bool = True,
         hold_sealing: bool = False,
         make_way: int = 0,
+        let_pass: bool = False,
+        unblock: int = 0,
         workspace_paths: bool = False,
     ) -> None:
         """Wrap ``model`` (put in eval mode; it is not copied).
@@ -223,6 +232,18 @@ class IHVINGATPolicy:
                 (:func:`oet_agents.shield.goal_cuts_off`).
                 A held bead otherwise tends to wait next to its goal, in the way of the
                 bead it must let through first (0: no).
+            let_pass: With ``make_way``: once the bead that makes way stands clear of the
+                other bead's shortest static path (r_s + ``margin_um`` from every cell of
+                it), the other bead takes the next move of that path, where its action
+                mask allows it, instead of its own. The model tends to hesitate in the
+                passage that the bead making way has just cleared.
+            unblock: With ``make_way``: a bead whose Chebyshev distance to its goal has
+                not reached a new best for ``unblock`` steps has the active beads that
+                stand within r_s + ``margin_um`` of its shortest static path make way for
+                it (the farthest from its goal first; a bead making way or being made way
+                for is not asked again). Such a turn ends, besides after ``make_way`` steps
+                or when either bead is no longer active, once the bead that made way stands
+                off the other's path and its own path keeps clear of it (0: no).
             workspace_paths: For a model with ``path_features``: compute them over the
                 workspace's static map (the snapshot's free cells, which the camera sees
                 whole) where the bead's own map, centred on the bead, does not reach,
@@ -235,7 +256,9 @@ class IHVINGATPolicy:
                 prior, yield or arrival cost, a temperature that is not > 0, a
                 ``path_prior`` without ``decode="safe"``, ``hold_sealing`` with
                 ``decode="safe"`` (it is part of that decoding), ``make_way`` without
-                ``hold_sealing`` or not an int >= 0, ``workspace_paths`` for a model
+                ``hold_sealing`` or not an int >= 0, ``let_pass`` or ``unblock`` without
+                ``make_way``, ``unblock`` not an int >= 0,
+                ``workspace_paths`` for a model
                 without path features, or a
                 ``stall_patience`` that is not a positive int or None.
         """
@@ -257,7 +280,7 @@ class IHVINGATPolicy:
             raise ValueError(f"IHVINGATPolicy: stall_patience must be a positive int or "
                              f"None, got {stall_patience!r}")  # fmt: skip
         counts = {"yield_horizon": yield_horizon, "push_depth": push_depth,
-                  "give_way": give_way, "make_way": make_way}  # fmt: skip
+                  "give_way": give_way, "make_way": make_way, "unblock": unblock}  # fmt: skip
         for name, value in counts.items():
             if not isinstance(value, int) or value < 0:
                 raise ValueError(f"IHVINGATPolicy: {name} must be an int >= 0, got {value!r}")
@@ -280,6 +303,12 @@ class IHVINGATPolicy:
         if make_way and not hold_sealing:
             raise ValueError("IHVINGATPolicy: make_way needs hold_sealing=True (it is what "
                              "a bead held back for sealing does)")  # fmt: skip
+        if let_pass and not make_way:
+            raise ValueError("IHVINGATPolicy: let_pass needs make_way (it is how the other "
+                             "bead passes the one that makes way)")  # fmt: skip
+        if unblock and not make_way:
+            raise ValueError("IHVINGATPolicy: unblock needs make_way (it is what the beads "
+                             "in a stalled bead's way do)")  # fmt: skip
         if workspace_paths and not getattr(getattr(model, "config", None), "path_features", False):
             raise ValueError("IHVINGATPolicy: workspace_paths needs a model with path features "
                              "(IHVINGATConfig.path_features)")  # fmt: skip
@@ -302,6 +331,8 @@ class IHVINGATPolicy:
         self.prior_thread = bool(prior_thread)
         self.hold_sealing = bool(hold_sealing)
         self.make_way = int(make_way)
+        self.let_pass = bool(let_pass)
+        self.unblock = int(unblock)
         self.workspace_paths = bool(workspace_paths)
         self.reset()
 
@@ -324,7 +355,9 @@ class IHVINGATPolicy:
         self._graphs: dict = {}  # move graphs and distance fields, per type and free mask
         self._free: dict = {}  # the free cells of the last arrival state (free_cells)
         self._giving = _GiveWay(self.give_way, self.yield_horizon, self.margin_um)
-        self._making: dict[AgentID, tuple[AgentID, int]] = {}  # held bead -> (for whom, since)
+        # bead making way -> (for whom, since, why: "seal" held back, "block" in the way)
+        self._making: dict[AgentID, tuple[AgentID, int, str]] = {}
+        self._progress: dict[AgentID, tuple[float, int, tuple[int, int]]] = {}  # unblock
         self._step = 0
 
     def _stalled(self, snapshot: Any, agents: list[AgentID]) -> np.ndarray:
@@ -484,8 +517,13 @@ class IHVINGATPolicy:
         chosen: dict[AgentID, int],
     ) -> dict[AgentID, int]:
         """``hold_sealing`` and ``make_way`` on the decoded ``chosen`` (``keys``: its keys)."""
+        if self.unblock:
+            self._start_unblocking(snapshot, active)
         if self.make_way and self._making:
-            chosen = self._make_way(snapshot, active, allowed, chosen)
+            from oet_agents.ihvin.decode import keep_clear
+
+            chosen, ruled = self._make_way(snapshot, active, allowed, chosen)
+            chosen = keep_clear(snapshot, chosen, ruled, self.margin_um)
             # a bead that makes way keeps its siding move, unless that arrives and seals
             for a in self._making:
                 if a in chosen:
@@ -499,37 +537,59 @@ class IHVINGATPolicy:
 
     def _make_way(
         self, snapshot: Any, active: list[AgentID], allowed: np.ndarray, chosen: dict[AgentID, int]
-    ) -> dict[AgentID, int]:
+    ) -> tuple[dict[AgentID, int], list[AgentID]]:
         """``chosen`` with the beads that make way (``make_way``) moved off the others' paths.
 
-        First drops the beads whose turn is over (it, or the bead it makes way for, no
-        longer active; ``make_way`` steps done; its arrival no longer cuts that bead off).
+        Also returns the beads whose moves the rule set (those making way, and with
+        ``let_pass`` the beads they let pass).
+
+        First drops the beads whose turn is over: it, or the bead it makes way for, no
+        longer active; ``make_way`` steps done; or its arrival no longer cuts that bead off
+        and its goal keeps r_s + ``margin_um`` from that bead's static path (while the bead
+        still has to pass the goal, the turn goes on: back at its goal, the bead that made
+        way would stand in its way again).
         """
-        from oet_agents.ihvin.decode import free_cells, give_way_scores, static_path
+        from oet_agents.ihvin.decode import free_cells, give_way_scores, near_path, static_path
         from oet_agents.shield import goal_cuts_off
 
         free = free_cells(snapshot, self._free)
         rows = {a: k for k, a in enumerate(active)}
         chosen = dict(chosen)
-        for a, (b, since) in list(self._making.items()):
-            if (
-                a not in rows
-                or b not in rows
-                or self._step - since >= self.make_way
-                or b not in goal_cuts_off(snapshot, a, free)
-            ):
+        ruled: list[AgentID] = []
+        for a, (b, since, why) in list(self._making.items()):
+            if a not in rows or b not in rows or self._step - since >= self.make_way:
+                del self._making[a]
+                continue
+            i = snapshot.index(a)
+            path = static_path(snapshot, b, free, self._graphs)
+            if why == "seal":
+                done = b not in goal_cuts_off(snapshot, a, free) and not near_path(
+                    snapshot, a, b, snapshot.goals[i], path, self.margin_um
+                )
+            else:  # off b's path, and its own path keeps clear of b's
+                own = static_path(snapshot, a, free, self._graphs)
+                done = not near_path(snapshot, a, b, own, path, self.margin_um)
+            if done:
                 del self._making[a]
                 continue
             # around its own goal: arriving there is what would wall b in
-            i = snapshot.index(a)
             around = np.array(free)
             around[int(snapshot.agent_types[i]), snapshot.goals[i, 0], snapshot.goals[i, 1]] = False
-            path = static_path(snapshot, b, free, self._graphs)
             sc = give_way_scores(snapshot, a, b, path, around, self.margin_um)
             sc[~allowed[rows[a]]] = -np.inf
             if np.isfinite(sc).any():
                 chosen[a] = int(sc.argmax())
-        return chosen
+                ruled.append(a)
+            if (
+                self.let_pass
+                and len(path) > 1
+                and not near_path(snapshot, a, b, snapshot.cells[i], path, self.margin_um)
+            ):  # a stands clear: b takes the next move of its path
+                move = _ACTION_OF[tuple((path[1] - path[0]).tolist())]
+                if allowed[rows[b], move]:
+                    chosen[b] = move
+                    ruled.append(b)
+        return chosen, ruled
 
     def _start_making_way(self, snapshot: Any, held: set[AgentID]) -> None:
         """Each bead held back this step makes way for the nearest bead it would cut off."""
@@ -543,7 +603,36 @@ class IHVINGATPolicy:
                 continue  # held with another arrival of the step; alone it seals nothing
             here = snapshot.cells[snapshot.index(a)]
             b = min(cut, key=lambda c: (np.abs(snapshot.cells[snapshot.index(c)] - here).max(), c))
-            self._making[a] = (b, self._step)
+            self._making[a] = (b, self._step, "seal")
+            if self._making.get(b, (None,))[0] == a:
+                del self._making[b]  # b cannot pass before a lets it by: a goes first
+
+    def _start_unblocking(self, snapshot: Any, active: list[AgentID]) -> None:
+        """``unblock``: the beads in the way of a stalled bead's static path make way."""
+        from oet_agents.ihvin.decode import free_cells, near_path, static_path
+        from oet_agents.shield import steps_without_progress
+
+        stalled = []
+        for a in active:
+            i = snapshot.index(a)
+            dist = float(np.abs(snapshot.cells[i] - snapshot.goals[i]).max())  # Chebyshev
+            if steps_without_progress(self._progress, snapshot, a, dist) >= self.unblock:
+                stalled.append(a)
+        if not stalled:
+            return
+        free = free_cells(snapshot, self._free)
+        busy = set(self._making) | {b for b, _, _ in self._making.values()}
+        paths = {b: static_path(snapshot, b, free, self._graphs) for b in stalled}
+        for b in sorted(stalled, key=lambda b: (-len(paths[b]), b)):  # the farthest first
+            if b in busy or len(paths[b]) < 2:
+                continue
+            for a in active:
+                if a == b or a in busy:
+                    continue
+                i = snapshot.index(a)
+                if near_path(snapshot, a, b, snapshot.cells[i], paths[b], self.margin_um):
+                    self._making[a] = (b, self._step, "block")
+                    busy.update((a, b))
 
     def stats(self) -> dict[str, float]:
         """The counters as a dict (``oet_agents.evaluate`` stores it per episode)."""
