@@ -14,6 +14,8 @@ seeds (20000 on) at 13, 19 and 25 beads:
         --out runs/distill50
     python benchmarks/distill_guided.py --eval-only runs/ihvin18g/best.pt   # rollouts only
     python benchmarks/distill_guided.py --eval-only --decode sample   # the sampled policy
+    python benchmarks/distill_guided.py --eval-only PT --no-shipped --decode sample \
+        --options '{"let_pass": true}' --backend physics --eval-episodes 200
 
 It is a probe, not a training command: nothing it writes ships (``oet train`` trains the
 shipped model, docs/ihvin_gat.md).
@@ -22,6 +24,7 @@ shipped model, docs/ihvin_gat.md).
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -77,7 +80,11 @@ def rollout(job: tuple[str | None, str, int, int, int | None]) -> tuple[list[Any
 
 
 def raw_rows(
-    path: str | None, episodes: int, beads: list[int], options: dict[str, Any] | None = None
+    path: str | None,
+    episodes: int,
+    beads: list[int],
+    options: dict[str, Any] | None = None,
+    backend: str = "kinematic",
 ) -> list[str]:
     """The raw policy's SR and losses on the validation seeds, one line per bead count.
 
@@ -89,7 +96,7 @@ def raw_rows(
     for n in beads:
         result = evaluate(
             ("ihvin-gat", {**(options or {}), **({} if path is None else {"path": path})}),
-            {"bead_counts": split_counts(n), "backend": "kinematic"},
+            {"bead_counts": split_counts(n), "backend": backend},
             seeds=range(20_000, 20_000 + episodes),
             workers=2,
             progress=False,
@@ -138,6 +145,11 @@ def main() -> None:
                         "would cut off, for up to STEPS steps")  # fmt: skip
     parser.add_argument("--workspace-paths", action="store_true",
                         help="path features over the workspace's static map")  # fmt: skip
+    parser.add_argument("--options", type=json.loads, default={}, metavar="JSON",
+                        help="more policy options for the rollouts after training, over "
+                        'the flags (\'{"let_pass": true, "unblock": 40}\')')  # fmt: skip
+    parser.add_argument("--backend", choices=["kinematic", "physics"], default="kinematic",
+                        help="the backend of the rollouts after training")  # fmt: skip
     parser.add_argument("--eval-beads", default="13,19,25",
                         help="bead counts of the rollouts, comma-separated")  # fmt: skip
     parser.add_argument("--no-shipped", action="store_true",
@@ -155,8 +167,13 @@ def main() -> None:
         options["make_way"] = args.make_way
     if args.workspace_paths:
         options["workspace_paths"] = True
+    if not isinstance(args.options, dict):
+        parser.error(f"--options must be a JSON object, got {args.options!r}")
+    options.update(args.options)
     if args.eval_only is not None:
-        evaluate_models(args.eval_only, args.eval_episodes, options, beads, not args.no_shipped)
+        evaluate_models(
+            args.eval_only, args.eval_episodes, options, beads, not args.no_shipped, args.backend
+        )
         return
 
     from oet_agents.ihvin.model import IHVINGAT
@@ -208,7 +225,7 @@ def main() -> None:
                 f"{time.perf_counter() - t0:.0f} s",
                 flush=True,
             )
-    evaluate_models(saved[-1:], args.eval_episodes, options)
+    evaluate_models(saved[-1:], args.eval_episodes, options, backend=args.backend)
 
 
 def evaluate_models(
@@ -217,14 +234,15 @@ def evaluate_models(
     options: dict[str, Any],
     beads: list[int] | None = None,
     shipped: bool = True,
+    backend: str = "kinematic",
 ) -> None:
     """Print :func:`raw_rows` for the shipped model (unless not ``shipped``) and ``paths``."""
-    print(f"raw policy {options}, kinematic backend, validation seeds "
+    print(f"raw policy {options}, {backend} backend, validation seeds "
           f"20000..{20_000 + episodes - 1}:")  # fmt: skip
     models = [("shipped", None)] if shipped else []
     for label, path in [*models, *((p, p) for p in paths)]:
         print(label)
-        for line in raw_rows(path, episodes, beads or [13, 19, 25], options):
+        for line in raw_rows(path, episodes, beads or [13, 19, 25], options, backend):
             print(line, flush=True)
 
 

@@ -524,6 +524,7 @@ def test_the_sampled_checkpoint_ships_with_its_card_and_replays_a_seed():
     assert make_policy("ihvin-gat-sampled", temperature=0.5).temperature == 0.5
     assert sampled.min_prob == SAMPLED["min_prob"] > 0 and sampled.hold_sealing
     assert sampled.make_way == SAMPLED["make_way"] > 0 and sampled.workspace_paths
+    assert sampled.let_pass and sampled.unblock == SAMPLED["unblock"] > 0
     assert make_policy("ihvin-gat-sampled", min_prob=0.0).min_prob == 0.0
 
 
@@ -841,8 +842,11 @@ def test_goal_cuts_off_names_the_beads_an_arrival_would_wall_in():
     assert goal_cuts_off(snap, b) == set()  # b's goal behind the wall walls in no one
 
 
-def _make_way_run(make_way, steps):
-    """The gap scene stepped with a's logits 'arrive, else stay' and b's 'stay'."""
+def _make_way_run(make_way, steps, let_pass=False, trail=None):
+    """The gap scene stepped with a's logits 'arrive, else stay' and b's 'stay'.
+
+    ``trail``: a list that gets (a's cell, b's cell, a's status, b's status) after each step.
+    """
     from oet_agents.ihvin.decode import static_path
 
     env, observations, infos, snap = _gap_env(with_env=True)
@@ -851,16 +855,21 @@ def _make_way_run(make_way, steps):
     rows[0, int(Action.LEFT)], rows[0, 0] = 9.0, 3.0  # a: arrive, else stay
     rows[1, 0] = 9.0  # b: stay
     policy = IHVINGATPolicy(
-        _fixed_logits_model(rows), jit=False, hold_sealing=True, make_way=make_way
-    )
+        _fixed_logits_model(rows), jit=False, hold_sealing=True, make_way=make_way,
+        let_pass=let_pass,
+    )  # fmt: skip
     path = static_path(snap, b, free_cells(snap))
     cells, moves = [], []
     for _ in range(steps):
+        if not env.agents:
+            break
         actions = policy.act(observations, infos)
         moves.append(actions[a])
         observations, _, _, _, infos = env.step(actions)
         snap = next(iter(infos.values()))["snapshot"]
         cells.append(snap.cells[snap.index(a)].copy())
+        if trail is not None:
+            trail.append((tuple(snap.cells[0]), tuple(snap.cells[1]), *snap.status.tolist()))
     return snap, path, cells, moves, policy
 
 
@@ -896,6 +905,106 @@ def test_make_way_needs_hold_sealing():
         IHVINGATPolicy(model, decode="sample", make_way=5)
     with pytest.raises(ValueError, match="make_way must be an int >= 0"):
         IHVINGATPolicy(model, decode="sample", hold_sealing=True, make_way=-1)
+    with pytest.raises(ValueError, match="let_pass needs make_way"):
+        IHVINGATPolicy(model, decode="sample", hold_sealing=True, let_pass=True)
+    with pytest.raises(ValueError, match="unblock needs make_way"):
+        IHVINGATPolicy(model, decode="sample", hold_sealing=True, unblock=5)
+    with pytest.raises(ValueError, match="unblock must be an int >= 0"):
+        IHVINGATPolicy(model, decode="sample", hold_sealing=True, make_way=5, unblock=-1)
+
+
+def test_let_pass_takes_the_bead_made_way_for_through_the_gap():
+    trail: list = []
+    _, path, _, moves, _ = _make_way_run(make_way=30, steps=30, let_pass=True, trail=trail)
+    # b (its model says stay) walks its static path through the gap once a stands clear
+    walked = [b for _, b, _, _ in trail]
+    route = [tuple(c) for c in path.tolist()]
+    assert set(walked) <= set(route) and any(b[1] < 6 for b in walked)
+    moved = [route.index(b) for b in dict.fromkeys(walked)]  # one cell along it per move
+    assert moved == sorted(moved) and np.all(np.diff(moved) == 1)
+    # a never arrives (its goal in the gap would wall b in) while b is still to pass
+    assert int(Action.LEFT) not in moves[: walked.index(next(b for b in walked if b[1] < 6))]
+    # without it b stays where it started, and a waits at its siding
+    trail = []
+    _make_way_run(make_way=30, steps=12, trail=trail)
+    assert all(b == (3, 12) for _, b, _, _ in trail)
+
+
+def test_keep_clear_stops_a_rule_move_into_another_bead_s_move():
+    from oet_agents.ihvin.decode import keep_clear, near_path
+    from oet_agents.shield import pair_limits
+
+    probe = _snapshot(bead_counts=(2, 0, 0), starts_um=(_um((8, 2)), _um((8, 12))))
+    reach = pair_limits(probe, 1.0)[0, 1] / probe.cell_um  # r_s + 1 µm, in cells
+    gap = int(np.floor(reach)) + 2  # one step of either is safe, of both is not
+    snap = _snapshot(bead_counts=(2, 0, 0), starts_um=(_um((8, 2)), _um((8, 2 + gap))))
+    a, b = snap.agent_ids
+    right, left = int(Action.RIGHT), int(Action.LEFT)
+    assert keep_clear(snap, {a: right, b: left}, [a]) == {a: 0, b: left}
+    assert keep_clear(snap, {a: right, b: 0}, [a]) == {a: right, b: 0}
+    assert keep_clear(snap, {a: right, b: left}, []) == {a: right, b: left}  # not a rule's
+    # near_path: the cells within r_s + 1 µm of a path
+    k = int(np.floor(reach))
+    assert near_path(snap, a, b, (8, 2), np.array([[0, 0], [8, 2 + k]]))
+    assert not near_path(snap, a, b, (8, 2), np.array([[8, 3 + k]]))
+    assert near_path(snap, a, b, np.array([[0, 0], [8, 3]]), np.array([[8, 3 + k]]))
+
+
+def _corridor_stay(unblock, steps=60):
+    """Two ps10 beads swap ends of a corridor with a siding; the model says stay."""
+    open_cells = {(8, c) for c in range(1, 15)} | {(r, 7) for r in range(4, 8)}
+    cfg = dict(
+        SMALL,
+        bead_counts=(2, 0, 0),
+        obstacle_cells=tuple(
+            (r, c) for r in range(16) for c in range(16) if (r, c) not in open_cells
+        ),
+        starts_um=(_um((8, 2)), _um((8, 13))),
+        goals_um=(_um((8, 13)), _um((8, 2))),
+        goal_assignment="off",
+        max_steps=steps,
+    )
+    policy = IHVINGATPolicy(
+        _Stay(), jit=False, decode="sample", hold_sealing=True, make_way=30, let_pass=True,
+        unblock=unblock,
+    )  # fmt: skip
+    env = oet_gym.parallel_env(**cfg)
+    observations, infos = env.reset(seed=0)
+    cells = []
+    while env.agents:
+        actions = policy.act(observations, infos)
+        observations, _, _, _, infos = env.step(actions)
+        snap = next(iter(infos.values()))["snapshot"]
+        cells.append((tuple(snap.cells[0]), tuple(snap.cells[1]), *snap.status.tolist()))
+    return cells, snap
+
+
+def test_unblock_has_the_bead_in_a_stalled_bead_s_way_make_way():
+    from oet_gym.task.snapshot import ACTIVE
+
+    cells, snap = _corridor_stay(unblock=3, steps=40)
+    # both stall; the first (ps10_0, as far from its goal as the other) has the other,
+    # which stands on its path, go up the siding (3 cells off row 8), and walks past it
+    up = next(k for k, (_, b, _, _) in enumerate(cells) if b == (5, 7))
+    past = next(k for k, (a, _, _, _) in enumerate(cells) if a[1] > 7)
+    assert up < past and all(b == (5, 7) for _, b, _, _ in cells[up:past + 1])
+    assert snap.status.tolist() == [ACTIVE, ACTIVE]  # nobody lost (the model says stay)
+    # the turn ends once the other's own way home keeps clear of ps10_0's: from then on
+    # both follow their models again (here: stay)
+    assert cells[-1][0] == cells[-2][0] and cells[-1][0][1] > 7
+    # without the rule neither moves
+    cells, snap = _corridor_stay(unblock=0, steps=20)
+    assert all(a == (8, 2) and b == (8, 13) for a, b, _, _ in cells)
+
+
+def test_a_bead_held_for_sealing_goes_first_when_the_other_was_making_way_for_it():
+    model = _fixed_logits_model(np.zeros((2, 9)))
+    _, _, snap = _gap_env()
+    a, b = snap.agent_ids  # a's arrival would wall b in
+    policy = IHVINGATPolicy(model, jit=False, hold_sealing=True, make_way=10, unblock=5)
+    policy._making = {b: (a, 0, "block")}  # b was making way for a
+    policy._start_making_way(snap, {a})
+    assert policy._making == {a: (b, policy._step, "seal")}
 
 
 def test_workspace_paths_feed_the_snapshot_s_free_cells_to_the_path_features():

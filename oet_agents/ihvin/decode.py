@@ -620,9 +620,11 @@ def near_path(
     other_path: np.ndarray,
     margin_um: float = 1.0,
 ) -> bool:
-    """Whether ``agent`` at one of ``cells`` (``(2,)`` or ``(K, 2)``) would come closer
-    than r_s + ``margin_um`` to a cell of ``other_path`` (``other``'s path;
-    :func:`give_way_scores`' siding test)."""
+    """Whether ``agent`` at one of ``cells`` would come inside r_s of ``other_path``.
+
+    ``cells``: ``(2,)`` or ``(K, 2)``; "inside" is closer than r_s + ``margin_um`` to a
+    cell of ``other_path`` (``other``'s path; :func:`give_way_scores`' siding test).
+    """
     from oet_agents.shield import pair_limits
 
     i, j = snapshot.index(agent), snapshot.index(other)

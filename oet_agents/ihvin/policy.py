@@ -257,10 +257,9 @@ class IHVINGATPolicy:
                 ``path_prior`` without ``decode="safe"``, ``hold_sealing`` with
                 ``decode="safe"`` (it is part of that decoding), ``make_way`` without
                 ``hold_sealing`` or not an int >= 0, ``let_pass`` or ``unblock`` without
-                ``make_way``, ``unblock`` not an int >= 0,
-                ``workspace_paths`` for a model
-                without path features, or a
-                ``stall_patience`` that is not a positive int or None.
+                ``make_way``, ``unblock`` not an int >= 0, ``workspace_paths`` for a model
+                without path features, or a ``stall_patience`` that is not a positive int
+                or None.
         """
         from oet_agents.ihvin.decode import ORDERS
 
@@ -297,18 +296,7 @@ class IHVINGATPolicy:
         if path_prior > 0 and decode != "safe":
             raise ValueError("IHVINGATPolicy: path_prior needs decode='safe' (the argmax "
                              f"decoding is the model's own), got decode={decode!r}")  # fmt: skip
-        if hold_sealing and decode == "safe":
-            raise ValueError("IHVINGATPolicy: hold_sealing is for decode='argmax' or "
-                             "'sample'; decode='safe' always holds sealing arrivals")  # fmt: skip
-        if make_way and not hold_sealing:
-            raise ValueError("IHVINGATPolicy: make_way needs hold_sealing=True (it is what "
-                             "a bead held back for sealing does)")  # fmt: skip
-        if let_pass and not make_way:
-            raise ValueError("IHVINGATPolicy: let_pass needs make_way (it is how the other "
-                             "bead passes the one that makes way)")  # fmt: skip
-        if unblock and not make_way:
-            raise ValueError("IHVINGATPolicy: unblock needs make_way (it is what the beads "
-                             "in a stalled bead's way do)")  # fmt: skip
+        _check_rules(decode, hold_sealing, make_way, let_pass, unblock)
         if workspace_paths and not getattr(getattr(model, "config", None), "path_features", False):
             raise ValueError("IHVINGATPolicy: workspace_paths needs a model with path features "
                              "(IHVINGATConfig.path_features)")  # fmt: skip
@@ -711,6 +699,24 @@ class IHVINGATPolicy:
         self.actions_replaced += sum(chosen[a] != greedy[a] for a in active)
         actions.update({a: int(v) for a, v in chosen.items()})
         return actions
+
+
+def _check_rules(
+    decode: str, hold_sealing: bool, make_way: int, let_pass: bool, unblock: int
+) -> None:
+    """Each of ``IHVINGATPolicy``'s sealing and make-way rules with the ones it needs."""
+    if hold_sealing and decode == "safe":
+        raise ValueError("IHVINGATPolicy: hold_sealing is for decode='argmax' or "
+                         "'sample'; decode='safe' always holds sealing arrivals")  # fmt: skip
+    if make_way and not hold_sealing:
+        raise ValueError("IHVINGATPolicy: make_way needs hold_sealing=True (it is what "
+                         "a bead held back for sealing does)")  # fmt: skip
+    if let_pass and not make_way:
+        raise ValueError("IHVINGATPolicy: let_pass needs make_way (it is how the other "
+                         "bead passes the one that makes way)")  # fmt: skip
+    if unblock and not make_way:
+        raise ValueError("IHVINGATPolicy: unblock needs make_way (it is what the beads "
+                         "in a stalled bead's way do)")  # fmt: skip
 
 
 def _check_sampling(decode: str, temperature: float, min_prob: float) -> None:
