@@ -489,6 +489,8 @@ def _train(args: argparse.Namespace) -> int:
             rollout_min_prob=args.rollout_min_prob,
             rollout_hold_sealing=args.rollout_hold_sealing,
             rollout_make_way=args.rollout_make_way,
+            rollout_let_pass=args.rollout_let_pass,
+            rollout_unblock=args.rollout_unblock,
             rollout_workspace_paths=args.rollout_workspace_paths,
             progress=not args.quiet,
         )
@@ -646,6 +648,20 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         metavar="STEPS",
         help="with --rollout-hold-sealing: a held bead makes way for the bead it would wall "
         "in, for up to STEPS steps (default 0: no)",
+    )
+    tr.add_argument(
+        "--rollout-let-pass",
+        action="store_true",
+        help="with --rollout-make-way: the bead made way for takes its static path once the "
+        "other stands clear",
+    )
+    tr.add_argument(
+        "--rollout-unblock",
+        type=int,
+        default=0,
+        metavar="STEPS",
+        help="with --rollout-make-way: the beads in the way of a bead stalled for STEPS "
+        "steps make way for it (default 0: no)",
     )
     tr.add_argument(
         "--rollout-workspace-paths",

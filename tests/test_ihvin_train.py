@@ -192,7 +192,8 @@ def test_cli_train(data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str
     args += ["--batch-size", "16", "--val-cases", "1", "--quiet", "--model", model]
     args += ["--targets", "safe-ties", "--unsafe-weight", "0.5", "--mask-logits"]
     args += ["--rollout-decode", "sample", "--rollout-min-prob", "0.05", "--rollout-hold-sealing"]
-    args += ["--rollout-make-way", "12", "--rollout-workspace-paths"]
+    args += ["--rollout-make-way", "12", "--rollout-workspace-paths", "--rollout-let-pass"]
+    args += ["--rollout-unblock", "30"]
     assert main(args) == 0
     assert "best epoch 1" in capsys.readouterr().out
     saved = torch.load(out / "last.pt", weights_only=False)["config"]
@@ -200,6 +201,7 @@ def test_cli_train(data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert objective == ("safe-ties", 0.5, True) and saved["rollout_decode"] == "sample"
     assert saved["rollout_min_prob"] == 0.05 and saved["rollout_hold_sealing"] is True
     assert saved["rollout_make_way"] == 12 and saved["rollout_workspace_paths"] is True
+    assert saved["rollout_let_pass"] is True and saved["rollout_unblock"] == 30
     assert main([*args[:6], "2", *args[7:], "--resume"]) == 0
     assert IHVINGATPolicy.load(out / "best.pt").model.config.grid_shape == (16, 16)
     # --init-buffer (repeatable) reaches the config
@@ -501,6 +503,13 @@ def test_sampled_dagger_rollouts_are_seeded_and_leave_the_greedy_path(
         TrainConfig(data=str(data), out="x", rollout_make_way=5)
     with pytest.raises(TrainError, match=r"rollout_make_way -1: expected an int >= 0"):
         TrainConfig(data=str(data), out="x", rollout_hold_sealing=True, rollout_make_way=-1)
+    held = {"rollout_hold_sealing": True}
+    with pytest.raises(TrainError, match="rollout_let_pass True needs rollout_make_way"):
+        TrainConfig(data=str(data), out="x", rollout_let_pass=True, **held)
+    with pytest.raises(TrainError, match="rollout_unblock 9 needs rollout_make_way"):
+        TrainConfig(data=str(data), out="x", rollout_unblock=9, **held)
+    with pytest.raises(TrainError, match=r"rollout_unblock -2: expected an int >= 0"):
+        TrainConfig(data=str(data), out="x", rollout_make_way=5, rollout_unblock=-2, **held)
     with pytest.raises(TrainError, match="rollout_workspace_paths needs a model with path"):
         train(_config(data, tmp_path / "wp", rollout_workspace_paths=True))
 
@@ -510,10 +519,11 @@ def test_rollouts_run_the_policy_with_hold_sealing(data: Path, monkeypatch) -> N
     from oet_agents.dataset import load_manifest
     from oet_agents.ihvin.policy import IHVINGATPolicy
 
-    made: list[tuple[bool, int, bool]] = []
+    made: list[tuple[bool, int, bool, bool, int]] = []
 
     def policy(model, **kwargs):
-        made.append((kwargs["hold_sealing"], kwargs["make_way"], kwargs["workspace_paths"]))
+        made.append((kwargs["hold_sealing"], kwargs["make_way"], kwargs["workspace_paths"],
+                     kwargs["let_pass"], kwargs["unblock"]))  # fmt: skip
         return IHVINGATPolicy(model, **kwargs)
 
     monkeypatch.setattr(train_module, "IHVINGATPolicy", policy)
@@ -521,10 +531,13 @@ def test_rollouts_run_the_policy_with_hold_sealing(data: Path, monkeypatch) -> N
     model = IHVINGAT(IHVINGATConfig(grid_shape=(16, 16), path_features=True, **SMALL))
     scenes = train_module.dagger_scenes(model, spec, 0, 0, 1, "ecbs", time_limit_s=0.5,
                                         max_steps=2, hold_sealing=True, make_way=5,
-                                        workspace_paths=True)  # fmt: skip
+                                        workspace_paths=True, let_pass=True,
+                                        unblock=7)  # fmt: skip
     train_module.validation_success(model, spec, 1, "sample", 0.05, hold_sealing=True)
     train_module.validation_success(model, spec, 1)
-    assert scenes and made == [(True, 5, True), (True, 0, False), (False, 0, False)]
+    assert scenes and made == [
+        (True, 5, True, True, 7), (True, 0, False, False, 0), (False, 0, False, False, 0)
+    ]
 
 
 def test_init_buffers_carry_earlier_dagger_states_and_bad_ones_are_named(

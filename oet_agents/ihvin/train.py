@@ -156,6 +156,10 @@ class TrainConfig:
         rollout_make_way: With ``rollout_hold_sealing``: a held bead makes way for up to
             this many steps for the bead it would wall in (``IHVINGATPolicy(make_way=...)``;
             0: no).
+        rollout_let_pass: With ``rollout_make_way``: the bead made way for takes its
+            static path once the other stands clear (``IHVINGATPolicy(let_pass=True)``).
+        rollout_unblock: With ``rollout_make_way``: the beads in the way of a bead stalled
+            for this many steps make way for it (``IHVINGATPolicy(unblock=...)``; 0: no).
         rollout_workspace_paths: The rollouts' path features see the whole workspace
             (``IHVINGATPolicy(workspace_paths=True)``; needs a model with path features).
         progress: Show tqdm progress bars.
@@ -190,6 +194,8 @@ class TrainConfig:
     rollout_min_prob: float = 0.0
     rollout_hold_sealing: bool = False
     rollout_make_way: int = 0
+    rollout_let_pass: bool = False
+    rollout_unblock: int = 0
     rollout_workspace_paths: bool = False
     progress: bool = True
 
@@ -223,6 +229,11 @@ class TrainConfig:
         if self.rollout_make_way and not self.rollout_hold_sealing:
             raise TrainError(f"rollout_make_way {self.rollout_make_way!r} needs "
                              "rollout_hold_sealing")  # fmt: skip
+        if not isinstance(self.rollout_unblock, int) or self.rollout_unblock < 0:
+            raise TrainError(f"rollout_unblock {self.rollout_unblock!r}: expected an int >= 0")
+        for name in ("rollout_let_pass", "rollout_unblock"):
+            if getattr(self, name) and not self.rollout_make_way:
+                raise TrainError(f"{name} {getattr(self, name)!r} needs rollout_make_way")
         if not (0 <= self.lr_min <= self.lr):
             raise TrainError(f"lr_min {self.lr_min!r}: expected 0 <= lr_min <= lr ({self.lr})")
 
@@ -233,6 +244,8 @@ class TrainConfig:
             "min_prob": self.rollout_min_prob,
             "hold_sealing": self.rollout_hold_sealing,
             "make_way": self.rollout_make_way,
+            "let_pass": self.rollout_let_pass,
+            "unblock": self.rollout_unblock,
             "workspace_paths": self.rollout_workspace_paths,
         }
 
@@ -646,11 +659,13 @@ def _case(spec: Any, seq: np.random.SeedSequence) -> tuple[dict[str, Any], int]:
 
 def validation_success(model: IHVINGAT, spec: Any, n_cases: int, decode: str = "argmax",
                        min_prob: float = 0.0, hold_sealing: bool = False,
-                       make_way: int = 0, workspace_paths: bool = False) -> float:  # fmt: skip
+                       make_way: int = 0, workspace_paths: bool = False,
+                       let_pass: bool = False, unblock: int = 0) -> float:  # fmt: skip
     """Fraction of the first ``n_cases`` validation cases the raw policy solves.
 
     ``decode``: ``"argmax"`` (greedy) or ``"sample"`` (seeded by each case; ``min_prob``,
-    ``hold_sealing``, ``make_way`` and ``workspace_paths``: :class:`IHVINGATPolicy`'s).
+    ``hold_sealing``, ``make_way``, ``workspace_paths``, ``let_pass`` and ``unblock``:
+    :class:`IHVINGATPolicy`'s).
     """
     import oet_gym
     from oet_agents import run_episode
@@ -660,7 +675,8 @@ def validation_success(model: IHVINGAT, spec: Any, n_cases: int, decode: str = "
         return math.nan
     policy = IHVINGATPolicy(model, decode=decode, min_prob=min_prob,
                             hold_sealing=hold_sealing, make_way=make_way,
-                            workspace_paths=workspace_paths)  # fmt: skip
+                            workspace_paths=workspace_paths, let_pass=let_pass,
+                            unblock=unblock)  # fmt: skip
     wins = 0
     for i in range(n_cases):
         config, reset_seed = _case(spec, case_seed(spec.seed, "val", i))
@@ -692,20 +708,22 @@ def dagger_scenes(model: IHVINGAT, spec: Any, seed: int, rnd: int, n_cases: int,
                   expert_name: str, time_limit_s: float | None = None,
                   max_steps: int | None = None, decode: str = "argmax",
                   min_prob: float = 0.0, hold_sealing: bool = False,
-                  make_way: int = 0, workspace_paths: bool = False) -> list[Scene]:  # fmt: skip
+                  make_way: int = 0, workspace_paths: bool = False,
+                  let_pass: bool = False, unblock: int = 0) -> list[Scene]:  # fmt: skip
     """Roll the raw policy out and relabel every visited step with the expert.
 
     ``time_limit_s`` is the expert's limit per step (None: the data set's), ``max_steps``
     cuts each rollout short (None: the task's step limit), ``decode``, ``min_prob``,
-    ``hold_sealing``, ``make_way`` and ``workspace_paths`` are the policy's (``"argmax"``
-    or ``"sample"``, seeded by each case).
+    ``hold_sealing``, ``make_way``, ``workspace_paths``, ``let_pass`` and ``unblock`` are
+    the policy's (``"argmax"`` or ``"sample"``, seeded by each case).
     """
     import oet_gym
     from oet_agents import make_policy, run_episode
 
     policy = IHVINGATPolicy(model, decode=decode, min_prob=min_prob,
                             hold_sealing=hold_sealing, make_way=make_way,
-                            workspace_paths=workspace_paths)  # fmt: skip
+                            workspace_paths=workspace_paths, let_pass=let_pass,
+                            unblock=unblock)  # fmt: skip
     limit = spec.time_limit_s if time_limit_s is None else time_limit_s
     expert = make_policy(expert_name, time_limit_s=limit)
     scenes: list[Scene] = []
