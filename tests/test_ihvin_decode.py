@@ -600,10 +600,10 @@ def test_one_sealing_arrival_does_not_hold_back_the_other_arrivals():
     assert out == {a: right, b: 0, d: down_right}
 
 
-def _corridor_swap(give_way):
+def _corridor(max_steps=60):
     """Two ps10 beads swap ends of a corridor (row 8) with one siding (column 7, up)."""
     open_cells = {(8, c) for c in range(1, 15)} | {(r, 7) for r in range(4, 8)}
-    cfg = dict(
+    return oet_gym.parallel_env(**dict(
         SMALL,
         bead_counts=(2, 0, 0),
         obstacle_cells=tuple(
@@ -612,13 +612,17 @@ def _corridor_swap(give_way):
         starts_um=(_um((8, 2)), _um((8, 13))),
         goals_um=(_um((8, 13)), _um((8, 2))),
         goal_assignment="off",  # bead j to goal j: they must pass each other
-        max_steps=60,
-    )
+        max_steps=max_steps,
+    ))  # fmt: skip
+
+
+def _corridor_swap(give_way):
+    """The corridor run by the safe decoding of a model that says stay."""
     policy = IHVINGATPolicy(
         _Stay(), jit=False, decode="safe", stall_patience=1, stall_noise=0.0,
         path_prior=2.0, yield_cost=2.0, stall_yield=True, give_way=give_way,
     )  # fmt: skip
-    return run_episode(oet_gym.parallel_env(**cfg), policy, seed=0)
+    return run_episode(_corridor(), policy, seed=0)
 
 
 def test_give_way_lets_two_beads_pass_each_other_in_a_corridor():
@@ -951,24 +955,12 @@ def test_keep_clear_stops_a_rule_move_into_another_bead_s_move():
 
 
 def _corridor_stay(unblock, steps=60):
-    """Two ps10 beads swap ends of a corridor with a siding; the model says stay."""
-    open_cells = {(8, c) for c in range(1, 15)} | {(r, 7) for r in range(4, 8)}
-    cfg = dict(
-        SMALL,
-        bead_counts=(2, 0, 0),
-        obstacle_cells=tuple(
-            (r, c) for r in range(16) for c in range(16) if (r, c) not in open_cells
-        ),
-        starts_um=(_um((8, 2)), _um((8, 13))),
-        goals_um=(_um((8, 13)), _um((8, 2))),
-        goal_assignment="off",
-        max_steps=steps,
-    )
+    """The corridor run by the sampled decoding of a model that says stay, with the rules."""
     policy = IHVINGATPolicy(
         _Stay(), jit=False, decode="sample", hold_sealing=True, make_way=30, let_pass=True,
         unblock=unblock,
     )  # fmt: skip
-    env = oet_gym.parallel_env(**cfg)
+    env = _corridor(max_steps=steps)
     observations, infos = env.reset(seed=0)
     cells = []
     while env.agents:
