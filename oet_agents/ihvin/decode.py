@@ -638,36 +638,23 @@ def keep_clear(
     snapshot: TaskSnapshot,
     chosen: dict[AgentID, int],
     ruled: Sequence[AgentID],
+    free: np.ndarray | None = None,
     margin_um: float = 1.0,
 ) -> dict[AgentID, int]:
     """``chosen`` with each move of ``ruled`` that conflicts turned into STOP.
 
-    A move of a bead in ``ruled`` (in that order) conflicts when it would bring its trap
-    closer than r_s + ``margin_um`` to another present bead's at any moment of the step,
-    with every active bead taking its move in ``chosen`` (the beads not in it, and those
-    arrived, stand). For the moves a rule chose rather than the model (``make_way``): a
-    rule should not walk into the beads it steps around.
+    A move of a bead in ``ruled`` (in that order) conflicts when the joint move ``chosen``
+    (the beads not in it stand) breaks a constraint with it
+    (:func:`oet_agents.shield.violations`, r_s + ``margin_um`` between active beads;
+    ``free`` as there). For the moves a rule chose rather than the model (``make_way``):
+    a rule should not walk into the beads it steps around.
     """
-    from oet_agents.shield import pair_limits
+    from oet_agents.shield import violations
 
-    present = np.flatnonzero((snapshot.status == ACTIVE) | (snapshot.status == ARRIVED))
-    cells = np.array(snapshot.cells)
-    start = cell_centres(cells, snapshot.cell_um)
-    for a, u in chosen.items():
-        i = snapshot.index(a)
-        if snapshot.status[i] == ACTIVE:
-            cells[i] += ACTION_DELTAS[int(u)]
-    end = cell_centres(cells, snapshot.cell_um)
-    limit = pair_limits(snapshot, margin_um)
     out = dict(chosen)
     for a in ruled:
-        i = snapshot.index(a)
-        if a not in out or out[a] == 0:
-            continue
-        others = present[present != i]
-        d = min_distance_during_moves(start[i], end[i], start[others], end[others])
-        if (d < limit[i, others]).any():
-            out[a], end[i] = 0, start[i]
+        if out.get(a, 0) != 0 and a in violations(snapshot, out, free, margin_um):
+            out[a] = 0
     return out
 
 

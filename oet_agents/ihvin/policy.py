@@ -28,7 +28,7 @@ import torch
 from oet_agents.ihvin.inputs import inputs_from_env
 from oet_agents.ihvin.model import IHVINGAT
 from oet_agents.policy import snapshot_of
-from oet_gym.actions import ACTION_DELTAS
+from oet_gym.actions import delta_to_action
 from oet_gym.types import AgentID
 
 __all__ = [
@@ -43,8 +43,6 @@ __all__ = [
 ]
 
 _ACTIVE = 0
-#: The action of each one-cell move ``(drow, dcol)``.
-_ACTION_OF = {(int(r), int(c)): k for k, (r, c) in enumerate(ACTION_DELTAS)}
 
 #: The decodings :class:`IHVINGATPolicy` offers.
 DECODES = ("argmax", "sample", "safe")
@@ -353,15 +351,9 @@ class IHVINGATPolicy:
 
         A bead is stalled after ``stall_patience`` such steps.
         """
-        from oet_agents.shield import steps_without_progress
-
-        out = np.zeros(len(agents), dtype=np.int64)
         if self.stall_patience is None:
-            return out
-        for k, a in enumerate(agents):
-            i = snapshot.index(a)
-            dist = float(np.abs(snapshot.cells[i] - snapshot.goals[i]).max())  # Chebyshev
-            out[k] = steps_without_progress(self._best, snapshot, a, dist)
+            return np.zeros(len(agents), dtype=np.int64)
+        out = _steps_without_progress(self._best, snapshot, agents)
         return np.where(out >= self.stall_patience, out, 0)
 
     def _decode_safe(
@@ -508,10 +500,11 @@ class IHVINGATPolicy:
         if self.unblock:
             self._start_unblocking(snapshot, active)
         if self.make_way and self._making:
-            from oet_agents.ihvin.decode import keep_clear
+            from oet_agents.ihvin.decode import free_cells, keep_clear
 
             chosen, ruled = self._make_way(snapshot, active, allowed, chosen)
-            chosen = keep_clear(snapshot, chosen, ruled, self.margin_um)
+            free = free_cells(snapshot, self._free)
+            chosen = keep_clear(snapshot, chosen, ruled, free, self.margin_um)
             # a bead that makes way keeps its siding move, unless that arrives and seals
             for a in self._making:
                 if a in chosen:
@@ -573,7 +566,7 @@ class IHVINGATPolicy:
                 and len(path) > 1
                 and not near_path(snapshot, a, b, snapshot.cells[i], path, self.margin_um)
             ):  # a stands clear: b takes the next move of its path
-                move = _ACTION_OF[tuple((path[1] - path[0]).tolist())]
+                move = delta_to_action(*(int(d) for d in path[1] - path[0]))
                 if allowed[rows[b], move]:
                     chosen[b] = move
                     ruled.append(b)
@@ -598,14 +591,9 @@ class IHVINGATPolicy:
     def _start_unblocking(self, snapshot: Any, active: list[AgentID]) -> None:
         """``unblock``: the beads in the way of a stalled bead's static path make way."""
         from oet_agents.ihvin.decode import free_cells, near_path, static_path
-        from oet_agents.shield import steps_without_progress
 
-        stalled = []
-        for a in active:
-            i = snapshot.index(a)
-            dist = float(np.abs(snapshot.cells[i] - snapshot.goals[i]).max())  # Chebyshev
-            if steps_without_progress(self._progress, snapshot, a, dist) >= self.unblock:
-                stalled.append(a)
+        steps = _steps_without_progress(self._progress, snapshot, active)
+        stalled = [a for a, n in zip(active, steps.tolist(), strict=True) if n >= self.unblock]
         if not stalled:
             return
         free = free_cells(snapshot, self._free)
@@ -699,6 +687,23 @@ class IHVINGATPolicy:
         self.actions_replaced += sum(chosen[a] != greedy[a] for a in active)
         actions.update({a: int(v) for a, v in chosen.items()})
         return actions
+
+
+def _steps_without_progress(
+    best: dict[AgentID, tuple[float, int, tuple[int, int]]], snapshot: Any, agents: list[AgentID]
+) -> np.ndarray:
+    """Per agent: steps since its Chebyshev distance to its goal reached a new best.
+
+    ``best`` is the record :func:`oet_agents.shield.steps_without_progress` keeps (updated).
+    """
+    from oet_agents.shield import steps_without_progress
+
+    out = np.zeros(len(agents), dtype=np.int64)
+    for k, a in enumerate(agents):
+        i = snapshot.index(a)
+        dist = float(np.abs(snapshot.cells[i] - snapshot.goals[i]).max())  # Chebyshev
+        out[k] = steps_without_progress(best, snapshot, a, dist)
+    return out
 
 
 def _check_rules(
