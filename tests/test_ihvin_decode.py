@@ -525,6 +525,7 @@ def test_the_sampled_checkpoint_ships_with_its_card_and_replays_a_seed():
     assert sampled.min_prob == SAMPLED["min_prob"] > 0 and sampled.hold_sealing
     assert sampled.make_way == SAMPLED["make_way"] > 0 and sampled.workspace_paths
     assert sampled.let_pass and sampled.unblock == SAMPLED["unblock"] > 0
+    assert sampled.safe_draws and sampled.detour_after == SAMPLED["detour_after"] > 0
     assert make_policy("ihvin-gat-sampled", min_prob=0.0).min_prob == 0.0
 
 
@@ -1021,3 +1022,107 @@ def test_workspace_paths_feed_the_snapshot_s_free_cells_to_the_path_features():
     np.testing.assert_array_equal(seen[0].numpy(), known[None])
     with pytest.raises(ValueError, match="workspace_paths needs a model with path features"):
         IHVINGATPolicy(_sampling_state()[0], workspace_paths=True)
+
+
+def _in_the_way(gap_extra=0):
+    """Bead a (ps10) at (8, 2) heads right for (8, 13); bead b (ps10) stands on row 8.
+
+    b stands at the first column where a's move right would bring the two traps within
+    r_s + 1 µm (plus ``gap_extra`` columns). Returns the env.
+    """
+    from oet_agents.shield import pair_limits
+
+    limit = pair_limits(_snapshot(bead_counts=(2, 0, 0)), 1.0)[0, 1]  # µm, ps10-ps10
+    col = 3 + int(np.floor(limit / 10.0)) + gap_extra  # 10 µm cells
+    return oet_gym.parallel_env(**dict(
+        SMALL, bead_counts=(2, 0, 0), goal_assignment="off",
+        starts_um=(_um((8, 2)), _um((8, col))), goals_um=(_um((8, 13)), _um((2, col))),
+    ))  # fmt: skip
+
+
+def test_progress_blocked_when_every_shortest_move_runs_into_a_standing_bead():
+    from oet_agents.ihvin.decode import progress_blocked
+
+    right, up = np.zeros((1, 9), dtype=bool), np.zeros((1, 9), dtype=bool)
+    right[0, int(Action.RIGHT)] = up[0, int(Action.UP)] = True
+    for extra, blocked in ((0, True), (1, False)):
+        _, infos = _in_the_way(extra).reset(seed=0)
+        snap = next(iter(infos.values()))["snapshot"]
+        a = snap.agent_ids[0]
+        free = free_cells(snap)
+        assert progress_blocked(snap, [a], right, free).tolist() == [blocked]
+        assert progress_blocked(snap, [a], up, free).tolist() == [False]  # up is open
+        assert progress_blocked(snap, [a], right | up, free).tolist() == [False]
+
+
+def _first_moves(env, rows, steps=6, **options):
+    """a's cell after each step, with a model of fixed logits ``rows`` (a's, then b's)."""
+    policy = IHVINGATPolicy(_fixed_logits_model(rows), jit=False, **options)
+    observations, infos = env.reset(seed=0)
+    policy.reset(seed=0)
+    out = []
+    for _ in range(steps):
+        observations, _, _, _, infos = env.step(policy.act(observations, infos))
+        out.append(tuple(int(x) for x in next(iter(infos.values()))["snapshot"].cells[0]))
+    return out
+
+
+def test_detour_after_takes_the_shortest_move_or_waits_until_stuck():
+    up, right = int(Action.UP), int(Action.RIGHT)
+    rows = np.full((2, 9), -9.0)
+    rows[1, 0] = 9.0  # b stays
+    rows[0, up], rows[0, right], rows[0, 0] = 9.0, 6.0, 3.0  # a: up (a detour), else right
+    open_way = _in_the_way(gap_extra=3)
+    assert _first_moves(open_way, rows, 1) == [(7, 2)]  # the model's own move: up
+    # without its detour, a takes its shortest move (right), along row 8
+    assert _first_moves(open_way, rows, 3, detour_after=2) == [(8, 3), (8, 4), (8, 5)]
+    # b in the way: a waits (STOP is now its best move) until it has gone detour_after
+    # steps without progress with right blocked; then its detour comes back
+    rows[0, up], rows[0, 0], rows[0, right] = 9.0, 6.0, 3.0
+    moves = _first_moves(_in_the_way(), rows, 5, detour_after=3)
+    assert moves[:3] == [(8, 2)] * 3 and moves[3] == (7, 2)
+
+
+def test_safe_draws_keep_two_beads_heading_for_each_other_apart():
+    from oet_agents.shield import violations
+
+    left, right = int(Action.LEFT), int(Action.RIGHT)
+    rows = np.full((2, 9), -9.0)
+    rows[0, right] = rows[1, left] = 9.0  # a and b step towards each other
+    rows[:, 0] = 0.0
+    env = _in_the_way(gap_extra=1)  # one move of a alone keeps r_s; both do not
+    for safe, conflict in ((False, True), (True, False)):
+        policy = IHVINGATPolicy(
+            _fixed_logits_model(rows), jit=False, decode="sample", safe_draws=safe
+        )
+        observations, infos = env.reset(seed=0)
+        policy.reset(seed=0)
+        snap = next(iter(infos.values()))["snapshot"]
+        actions = policy.act(observations, infos)
+        assert bool(violations(snap, actions, free_cells(snap), 1.0)) == conflict
+        assert sum(v != 0 for v in actions.values()) == (2 if conflict else 1)
+
+
+def test_the_sealing_answer_is_kept_for_the_same_question_only():
+    from oet_agents.ihvin.decode import _sealing_arrivals
+    from oet_agents.shield import sealing_arrivals
+
+    observations, infos, snap = _gap_env()
+    a, b = snap.agent_ids
+    free = free_cells(snap)
+    for actions in ({a: int(Action.LEFT), b: 0}, {a: 0, b: 0}, {a: int(Action.LEFT), b: 0}):
+        got = _sealing_arrivals(snap, actions, free)
+        assert bool(got) == bool(sealing_arrivals(snap, actions, free))
+    assert got == [a]
+    _, infos2, snap2 = _gap_env()  # an equal state, another snapshot: asked again
+    assert _sealing_arrivals(snap2, {a: int(Action.LEFT), b: 0}, free_cells(snap2)) == [a]
+
+
+def test_bad_safe_draws_and_detour_after_options_name_the_problem():
+    model = _fixed_logits_model(np.zeros((2, 9)))
+    with pytest.raises(ValueError, match="safe_draws needs decode='sample'"):
+        IHVINGATPolicy(model, jit=False, decode="argmax", safe_draws=True)
+    with pytest.raises(ValueError, match="detour_after is for"):
+        IHVINGATPolicy(model, jit=False, decode="safe", detour_after=3)
+    with pytest.raises(ValueError, match="detour_after must be an int >= 0"):
+        IHVINGATPolicy(model, jit=False, decode="sample", detour_after=-1)

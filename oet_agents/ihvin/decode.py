@@ -324,7 +324,12 @@ def _sealing_arrivals(
     """
     from oet_agents.shield import sealing_arrivals
 
+    key = (tuple(sorted(actions.items())), free.tobytes())
+    last = _LAST_SEALING.get("last")
+    if last is not None and last[0] is snapshot and last[1] == key:
+        return list(last[2])  # the same question again this step (the policy's rules)
     if not sealing_arrivals(snapshot, actions, free):
+        _LAST_SEALING["last"] = (snapshot, key, [])
         return []
     arrivals = sorted(a for a, v in actions.items() if _arrives(snapshot, a, v))
     held = {a: (0 if a in arrivals else v) for a, v in actions.items()}
@@ -336,7 +341,13 @@ def _sealing_arrivals(
             sealing.append(a)
         else:
             held = trial
+    _LAST_SEALING["last"] = (snapshot, key, list(sealing))
     return sealing
+
+
+#: :func:`_sealing_arrivals`'s last question and answer: the snapshot itself (held, so that
+#: its id cannot be reused), the actions and free cells, and the sealing arrivals.
+_LAST_SEALING: dict[str, tuple[TaskSnapshot, tuple, list[AgentID]]] = {}
 
 
 def _arrives(snapshot: TaskSnapshot, agent: AgentID, action: int) -> bool:
@@ -722,3 +733,41 @@ def _graph(cache: dict, free: np.ndarray, t: int) -> tuple[Any, dict]:
 
 #: How many move graphs (per type and free mask) :func:`path_prior`'s cache keeps.
 GRAPH_CACHE_SIZE = 64
+
+
+def progress_blocked(
+    snapshot: TaskSnapshot,
+    agents: Sequence[AgentID],
+    progress: np.ndarray,
+    free: np.ndarray,
+    margin_um: float = 1.0,
+) -> np.ndarray:
+    """Per bead: whether none of its ``progress`` moves is open with the others standing.
+
+    ``progress`` is ``(len(agents), 9)``, True for the moves to consider (STOP ignored). A
+    move is open when its cell is free for the bead's type and, with every other bead that
+    is present standing where it is, the trap keeps r_s + ``margin_um`` from theirs during
+    the move.
+    """
+    from oet_agents.shield import pair_limits
+
+    out = np.ones(len(agents), dtype=bool)
+    if not len(agents):
+        return out
+    limit = pair_limits(snapshot, margin_um)
+    present = np.flatnonzero((snapshot.status == ACTIVE) | (snapshot.status == ARRIVED))
+    centres = cell_centres(snapshot.cells, snapshot.cell_um)
+    h, w = snapshot.grid_shape
+    for k, a in enumerate(agents):
+        i = snapshot.index(a)
+        others = present[present != i]
+        for m in np.flatnonzero(progress[k, 1:]) + 1:
+            r, c = snapshot.cells[i] + ACTION_DELTAS[m]
+            if not (0 <= r < h and 0 <= c < w) or not free[snapshot.agent_types[i], r, c]:
+                continue
+            to = cell_centres(np.array([[r, c]]), snapshot.cell_um)[0]
+            d = min_distance_during_moves(centres[i], to, centres[others], centres[others])
+            if np.all(d >= limit[i, others]):
+                out[k] = False
+                break
+    return out

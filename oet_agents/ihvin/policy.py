@@ -70,12 +70,15 @@ GUIDED: dict[str, float | bool | int] = {
 #: a bead steps off the other bead's way for up to 20 steps (``make_way``), and the path
 #: features see the whole workspace (``workspace_paths``; docs/ihvin_gat.md, *Making way*);
 #: the bead made way for then takes its static path (``let_pass``), and the beads in the
-#: way of a bead stalled for 40 steps make way for it too (``unblock``; docs/ihvin_gat.md,
-#: *Letting the other bead pass*).
+#: way of a bead stalled for 20 steps make way for it too (``unblock``; docs/ihvin_gat.md,
+#: *Letting the other bead pass*); the draws keep the beads r_s apart (``safe_draws``) and
+#: a bead leaves its shortest static paths only when stuck for 8 steps (``detour_after``;
+#: docs/ihvin_gat.md, *Waiting instead of detouring*).
 SAMPLED: dict[str, str | float | bool | int] = {"decode": "sample", "min_prob": 0.05,
                                                 "hold_sealing": True, "make_way": 20,
-                                                "let_pass": True, "unblock": 40,
-                                                "workspace_paths": True}  # fmt: skip
+                                                "let_pass": True, "unblock": 20,
+                                                "workspace_paths": True, "safe_draws": True,
+                                                "detour_after": 8}  # fmt: skip
 
 #: File name (in ``oet_agents/checkpoints/``) of the checkpoint that ships with the package:
 #: trained on the expert's actions, for the argmax, safe and guided decodings and the shield.
@@ -140,6 +143,8 @@ class IHVINGATPolicy:
         let_pass: bool = False,
         unblock: int = 0,
         workspace_paths: bool = False,
+        safe_draws: bool = False,
+        detour_after: int = 0,
     ) -> None:
         """Wrap ``model`` (put in eval mode; it is not copied).
 
@@ -248,6 +253,20 @@ class IHVINGATPolicy:
                 instead of taking that part as free as in training
                 (:func:`~oet_agents.ihvin.model.path_features`). Without it a bead off
                 the centre can be led towards a wall it cannot see, and back.
+            safe_draws: With ``decode="sample"``: the draws go through
+                :func:`~oet_agents.ihvin.decode.safe_decode` (keys: the perturbed
+                logits): in turn, each bead takes its highest-keyed move that keeps r_s +
+                ``margin_um`` from the moves chosen so far (the beads still to choose
+                standing), or stays when STOP comes first. The model's own simultaneous
+                moves then cannot bring two traps too close; no expert and no search.
+            detour_after: With ``decode="argmax"`` or ``"sample"``: a bead chooses only
+                among STOP and the moves along a shortest static path to its goal (around
+                the static obstacles and the arrived beads), until it has gone
+                ``detour_after`` steps without progress and none of those moves is open
+                with the other beads standing
+                (:func:`~oet_agents.ihvin.decode.progress_blocked`); then the model's other
+                moves too. Waiting costs no path; most of the model's detours (dodges of
+                beads that would have passed anyway) do. 0: no such limit.
 
         Raises:
             ValueError: for an unknown ``decode`` or ``order``, a negative margin, noise,
@@ -255,7 +274,9 @@ class IHVINGATPolicy:
                 ``path_prior`` without ``decode="safe"``, ``hold_sealing`` with
                 ``decode="safe"`` (it is part of that decoding), ``make_way`` without
                 ``hold_sealing`` or not an int >= 0, ``let_pass`` or ``unblock`` without
-                ``make_way``, ``unblock`` not an int >= 0, ``workspace_paths`` for a model
+                ``make_way``, ``unblock`` or ``detour_after`` not an int >= 0,
+                ``safe_draws`` without ``decode="sample"``, ``detour_after`` with
+                ``decode="safe"``, ``workspace_paths`` for a model
                 without path features, or a ``stall_patience`` that is not a positive int
                 or None.
         """
@@ -277,7 +298,8 @@ class IHVINGATPolicy:
             raise ValueError(f"IHVINGATPolicy: stall_patience must be a positive int or "
                              f"None, got {stall_patience!r}")  # fmt: skip
         counts = {"yield_horizon": yield_horizon, "push_depth": push_depth,
-                  "give_way": give_way, "make_way": make_way, "unblock": unblock}  # fmt: skip
+                  "give_way": give_way, "make_way": make_way, "unblock": unblock,
+                  "detour_after": detour_after}  # fmt: skip
         for name, value in counts.items():
             if not isinstance(value, int) or value < 0:
                 raise ValueError(f"IHVINGATPolicy: {name} must be an int >= 0, got {value!r}")
@@ -295,6 +317,12 @@ class IHVINGATPolicy:
             raise ValueError("IHVINGATPolicy: path_prior needs decode='safe' (the argmax "
                              f"decoding is the model's own), got decode={decode!r}")  # fmt: skip
         _check_rules(decode, hold_sealing, make_way, let_pass, unblock)
+        if safe_draws and decode != "sample":
+            raise ValueError(f"IHVINGATPolicy: safe_draws needs decode='sample', got "
+                             f"decode={decode!r}")  # fmt: skip
+        if detour_after and decode == "safe":
+            raise ValueError("IHVINGATPolicy: detour_after is for decode='argmax' or "
+                             "'sample' (the safe decoding has path_prior)")  # fmt: skip
         if workspace_paths and not getattr(getattr(model, "config", None), "path_features", False):
             raise ValueError("IHVINGATPolicy: workspace_paths needs a model with path features "
                              "(IHVINGATConfig.path_features)")  # fmt: skip
@@ -320,6 +348,8 @@ class IHVINGATPolicy:
         self.let_pass = bool(let_pass)
         self.unblock = int(unblock)
         self.workspace_paths = bool(workspace_paths)
+        self.safe_draws = bool(safe_draws)
+        self.detour_after = int(detour_after)
         self.reset()
 
     @classmethod
@@ -610,6 +640,30 @@ class IHVINGATPolicy:
                     self._making[a] = (b, self._step, "block")
                     busy.update((a, b))
 
+    def _detours(self, snapshot: Any, active: list[AgentID], allowed: np.ndarray) -> np.ndarray:
+        """``(len(active), 9)``: the moves ``detour_after`` takes away this step.
+
+        The allowed moves off every shortest static path, except for a bead that has gone
+        ``detour_after`` steps without progress and has none of its shortest moves open
+        with the others standing. It needs only the action mask, so it runs while the
+        model does (on the path prior's thread).
+        """
+        from oet_agents.ihvin.decode import free_cells, path_prior, progress_blocked
+
+        free = free_cells(snapshot, self._free)
+        prior = path_prior(snapshot, active, np.where(allowed, 0.0, -np.inf), free,
+                           wait_cost=0.0, graphs=self._graphs)  # fmt: skip
+        shortest = prior >= prior[:, :1] - 1e-9  # STOP costs nothing: its score is -dist
+        detour = allowed & ~shortest
+        stuck = _steps_without_progress(self._progress, snapshot, active) >= self.detour_after
+        rows = np.flatnonzero(stuck & detour.any(axis=1))
+        if rows.size:
+            blocked = progress_blocked(
+                snapshot, [active[k] for k in rows], shortest[rows], free, self.margin_um
+            )
+            detour[rows[blocked]] = False
+        return detour
+
     def stats(self) -> dict[str, float]:
         """The counters as a dict (``oet_agents.evaluate`` stores it per episode)."""
         total, replaced = self.actions_total, self.actions_replaced
@@ -656,15 +710,22 @@ class IHVINGATPolicy:
         allowed = torch.from_numpy(masks.astype(bool))
         allowed[:, 0] = True  # STOP is always allowed
         prepared = self._prepare_safe(snapshot, active, allowed.numpy())
+        detours = None
+        if self.detour_after:
+            detours = _prior_pool().submit(self._detours, snapshot, active, allowed.numpy())
         try:
             logits = raw = self.model(**inputs)[0]
         except BaseException:
-            if prepared is not None and prepared[2] is not None:
-                prepared[2].exception()  # the prior uses the caches: let it finish first
+            for job in (prepared[2] if prepared is not None else None, detours):
+                if job is not None:
+                    job.exception()  # it uses the caches: let it finish first
             raise
         logits = logits.masked_fill(~allowed, float("-inf"))
         greedy = dict(zip(active, logits.argmax(dim=-1).tolist(), strict=True))
         chosen = greedy
+        if detours is not None:
+            logits = logits.masked_fill(torch.from_numpy(detours.result()), float("-inf"))
+            chosen = dict(zip(active, logits.argmax(dim=-1).tolist(), strict=True))
         keys = None  # per bead and move: the key whose argmax is the chosen move
         if self.decode == "sample":  # Gumbel-max: a draw from softmax(logits / T)
             noise = self._rng.gumbel(size=tuple(logits.shape))
@@ -676,6 +737,11 @@ class IHVINGATPolicy:
                 scaled = np.where((p >= self.min_prob) | (scaled == top), scaled, -np.inf)
             keys = scaled + noise
             chosen = dict(zip(active, keys.argmax(axis=1).tolist(), strict=True))
+            if self.safe_draws:  # each bead its best-keyed move that keeps the constraints
+                from oet_agents.ihvin.decode import free_cells, safe_decode
+
+                free = free_cells(snapshot, self._free)
+                chosen = safe_decode(snapshot, active, keys, free, margin_um=self.margin_um)
         elif self.decode == "safe":
             assert prepared is not None
             chosen = self._decode_safe(snapshot, active, logits, raw, prepared)
