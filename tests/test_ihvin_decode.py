@@ -1107,14 +1107,14 @@ def test_the_sealing_answer_is_kept_for_the_same_question_only():
     from oet_agents.ihvin.decode import _sealing_arrivals
     from oet_agents.shield import sealing_arrivals
 
-    observations, infos, snap = _gap_env()
+    *_, snap = _gap_env()
     a, b = snap.agent_ids
     free = free_cells(snap)
     for actions in ({a: int(Action.LEFT), b: 0}, {a: 0, b: 0}, {a: int(Action.LEFT), b: 0}):
         got = _sealing_arrivals(snap, actions, free)
         assert bool(got) == bool(sealing_arrivals(snap, actions, free))
     assert got == [a]
-    _, infos2, snap2 = _gap_env()  # an equal state, another snapshot: asked again
+    *_, snap2 = _gap_env()  # an equal state, another snapshot: asked again
     assert _sealing_arrivals(snap2, {a: int(Action.LEFT), b: 0}, free_cells(snap2)) == [a]
 
 

@@ -664,6 +664,26 @@ class IHVINGATPolicy:
             detour[rows[blocked]] = False
         return detour
 
+    def _draw(
+        self, snapshot: Any, active: list[AgentID], logits: torch.Tensor
+    ) -> tuple[dict[AgentID, int], np.ndarray]:
+        """``decode="sample"``: the drawn moves, and the keys they are the argmax of."""
+        noise = self._rng.gumbel(size=tuple(logits.shape))  # Gumbel-max: softmax(logits / T)
+        scaled = logits.numpy().astype(np.float64) / self.temperature
+        if self.min_prob > 0:  # cut the unlikely moves; the most likely one stays
+            top = scaled.max(axis=1, keepdims=True)
+            p = np.exp(scaled - top)
+            p /= p.sum(axis=1, keepdims=True)
+            scaled = np.where((p >= self.min_prob) | (scaled == top), scaled, -np.inf)
+        keys = scaled + noise
+        if not self.safe_draws:
+            return dict(zip(active, keys.argmax(axis=1).tolist(), strict=True)), keys
+        from oet_agents.ihvin.decode import free_cells, safe_decode
+
+        # each bead its best-keyed move that keeps the constraints
+        free = free_cells(snapshot, self._free)
+        return safe_decode(snapshot, active, keys, free, margin_um=self.margin_um), keys
+
     def stats(self) -> dict[str, float]:
         """The counters as a dict (``oet_agents.evaluate`` stores it per episode)."""
         total, replaced = self.actions_total, self.actions_replaced
@@ -727,21 +747,8 @@ class IHVINGATPolicy:
             logits = logits.masked_fill(torch.from_numpy(detours.result()), float("-inf"))
             chosen = dict(zip(active, logits.argmax(dim=-1).tolist(), strict=True))
         keys = None  # per bead and move: the key whose argmax is the chosen move
-        if self.decode == "sample":  # Gumbel-max: a draw from softmax(logits / T)
-            noise = self._rng.gumbel(size=tuple(logits.shape))
-            scaled = logits.numpy().astype(np.float64) / self.temperature
-            if self.min_prob > 0:  # cut the unlikely moves; the most likely one stays
-                top = scaled.max(axis=1, keepdims=True)
-                p = np.exp(scaled - top)
-                p /= p.sum(axis=1, keepdims=True)
-                scaled = np.where((p >= self.min_prob) | (scaled == top), scaled, -np.inf)
-            keys = scaled + noise
-            chosen = dict(zip(active, keys.argmax(axis=1).tolist(), strict=True))
-            if self.safe_draws:  # each bead its best-keyed move that keeps the constraints
-                from oet_agents.ihvin.decode import free_cells, safe_decode
-
-                free = free_cells(snapshot, self._free)
-                chosen = safe_decode(snapshot, active, keys, free, margin_um=self.margin_um)
+        if self.decode == "sample":
+            chosen, keys = self._draw(snapshot, active, logits)
         elif self.decode == "safe":
             assert prepared is not None
             chosen = self._decode_safe(snapshot, active, logits, raw, prepared)
