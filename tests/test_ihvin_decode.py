@@ -1126,3 +1126,19 @@ def test_bad_safe_draws_and_detour_after_options_name_the_problem():
         IHVINGATPolicy(model, jit=False, decode="safe", detour_after=3)
     with pytest.raises(ValueError, match="detour_after must be an int >= 0"):
         IHVINGATPolicy(model, jit=False, decode="sample", detour_after=-1)
+
+
+def test_shortest_moves_are_the_path_prior_s_best_moves_on_real_states():
+    from oet_agents.ihvin.decode import shortest_moves
+
+    def decide(observations, snap):
+        agents = [a for a in observations if snap.status[snap.index(a)] == 0]
+        free = free_cells(snap)
+        prior = path_prior(snap, agents, np.zeros((len(agents), 9)), free, wait_cost=0.0)
+        best = prior >= prior[:, :1] - 1e-9  # as cheap as staying: on a shortest path
+        got = shortest_moves(snap, agents, free)
+        assert np.array_equal(got, best) and got[:, 0].all()
+        assert not got.all()  # some moves lead away from the goal
+        return {a: int(np.flatnonzero(got[k])[-1]) for k, a in enumerate(agents)}
+
+    _walk_real_states(decide, episodes=2, steps=6)

@@ -735,6 +735,44 @@ def _graph(cache: dict, free: np.ndarray, t: int) -> tuple[Any, dict]:
 GRAPH_CACHE_SIZE = 64
 
 
+def shortest_moves(
+    snapshot: TaskSnapshot,
+    agents: Sequence[AgentID],
+    free: np.ndarray,
+    graphs: dict | None = None,
+) -> np.ndarray:
+    """``(len(agents), 9)``: the moves along a shortest static path to each bead's goal.
+
+    Around the static obstacles and the arrived beads (:func:`path_prior`'s fields, other
+    active beads ignored): a move is on one when its cost plus the rest of the way from
+    its cell is the way from the bead's cell (cells, √2 per diagonal). STOP always is, and
+    so is every move of a bead whose goal is out of reach. ``graphs`` as in
+    :func:`path_prior`.
+    """
+    cache = graphs if graphs is not None else {}
+    rows = np.array([snapshot.index(a) for a in agents], dtype=np.int64)
+    out = np.ones((len(rows), len(ACTION_DELTAS)), dtype=bool)
+    if not len(rows):
+        return out
+    w = snapshot.grid_shape[1]
+    cells = snapshot.cells[rows, 0] * w + snapshot.cells[rows, 1]
+    goals = snapshot.goals[rows, 0] * w + snapshot.goals[rows, 1]
+    types = snapshot.agent_types[rows]
+    for t in np.unique(types).tolist():
+        graph, fields = _graph(cache, free, int(t))
+        sel = np.flatnonzero(types == t)
+        _add_fields(graph, fields, {int(g) for g in goals[sel]})
+        dist = np.stack([fields[int(g)][0] for g in goals[sel]])  # (m, cells)
+        here = dist[np.arange(len(sel)), cells[sel]]
+        nbr = graph.nbr[cells[sel]]  # (m, 9), the move's cell or -1; STOP: the cell
+        ahead = np.take_along_axis(dist, np.maximum(nbr, 0), axis=1) + graph.move_costs(0.0)
+        on = (nbr >= 0) & (ahead <= here[:, None] + 1e-9)
+        on[:, 0] = True
+        on[~np.isfinite(here)] = True
+        out[sel] = on
+    return out
+
+
 def progress_blocked(
     snapshot: TaskSnapshot,
     agents: Sequence[AgentID],

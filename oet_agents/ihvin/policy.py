@@ -645,15 +645,13 @@ class IHVINGATPolicy:
 
         The allowed moves off every shortest static path, except for a bead that has gone
         ``detour_after`` steps without progress and has none of its shortest moves open
-        with the others standing. It needs only the action mask, so it runs while the
-        model does (on the path prior's thread).
+        with the others standing. (Well under a millisecond at 25 beads: on the path
+        prior's thread it waited for the GIL behind the model's Python and was slower.)
         """
-        from oet_agents.ihvin.decode import free_cells, path_prior, progress_blocked
+        from oet_agents.ihvin.decode import free_cells, progress_blocked, shortest_moves
 
         free = free_cells(snapshot, self._free)
-        prior = path_prior(snapshot, active, np.where(allowed, 0.0, -np.inf), free,
-                           wait_cost=0.0, graphs=self._graphs)  # fmt: skip
-        shortest = prior >= prior[:, :1] - 1e-9  # STOP costs nothing: its score is -dist
+        shortest = shortest_moves(snapshot, active, free, self._graphs)
         detour = allowed & ~shortest
         stuck = _steps_without_progress(self._progress, snapshot, active) >= self.detour_after
         rows = np.flatnonzero(stuck & detour.any(axis=1))
@@ -730,21 +728,18 @@ class IHVINGATPolicy:
         allowed = torch.from_numpy(masks.astype(bool))
         allowed[:, 0] = True  # STOP is always allowed
         prepared = self._prepare_safe(snapshot, active, allowed.numpy())
-        detours = None
-        if self.detour_after:
-            detours = _prior_pool().submit(self._detours, snapshot, active, allowed.numpy())
         try:
             logits = raw = self.model(**inputs)[0]
         except BaseException:
-            for job in (prepared[2] if prepared is not None else None, detours):
-                if job is not None:
-                    job.exception()  # it uses the caches: let it finish first
+            if prepared is not None and prepared[2] is not None:
+                prepared[2].exception()  # the prior uses the caches: let it finish first
             raise
         logits = logits.masked_fill(~allowed, float("-inf"))
         greedy = dict(zip(active, logits.argmax(dim=-1).tolist(), strict=True))
         chosen = greedy
-        if detours is not None:
-            logits = logits.masked_fill(torch.from_numpy(detours.result()), float("-inf"))
+        if self.detour_after:
+            detours = self._detours(snapshot, active, allowed.numpy())
+            logits = logits.masked_fill(torch.from_numpy(detours), float("-inf"))
             chosen = dict(zip(active, logits.argmax(dim=-1).tolist(), strict=True))
         keys = None  # per bead and move: the key whose argmax is the chosen move
         if self.decode == "sample":
