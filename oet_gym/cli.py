@@ -492,6 +492,8 @@ def _train(args: argparse.Namespace) -> int:
             rollout_let_pass=args.rollout_let_pass,
             rollout_unblock=args.rollout_unblock,
             rollout_workspace_paths=args.rollout_workspace_paths,
+            rollout_safe_draws=args.rollout_safe_draws,
+            rollout_detour_after=args.rollout_detour_after,
             progress=not args.quiet,
         )
     except TrainError as exc:
@@ -667,6 +669,19 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         "--rollout-workspace-paths",
         action="store_true",
         help="the rollouts' path features see the whole workspace's static map",
+    )
+    tr.add_argument(
+        "--rollout-safe-draws",
+        action="store_true",
+        help="with --rollout-decode sample: the rollouts' draws keep r_s between the beads",
+    )
+    tr.add_argument(
+        "--rollout-detour-after",
+        type=int,
+        default=0,
+        metavar="STEPS",
+        help="the rollouts' beads leave their shortest static paths only after STEPS steps "
+        "without progress with those moves blocked (default 0: no such limit)",
     )
     tr.add_argument(
         "--mask-logits",

@@ -193,7 +193,7 @@ def test_cli_train(data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str
     args += ["--targets", "safe-ties", "--unsafe-weight", "0.5", "--mask-logits"]
     args += ["--rollout-decode", "sample", "--rollout-min-prob", "0.05", "--rollout-hold-sealing"]
     args += ["--rollout-make-way", "12", "--rollout-workspace-paths", "--rollout-let-pass"]
-    args += ["--rollout-unblock", "30"]
+    args += ["--rollout-unblock", "30", "--rollout-safe-draws", "--rollout-detour-after", "6"]
     assert main(args) == 0
     assert "best epoch 1" in capsys.readouterr().out
     saved = torch.load(out / "last.pt", weights_only=False)["config"]
@@ -202,6 +202,7 @@ def test_cli_train(data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert saved["rollout_min_prob"] == 0.05 and saved["rollout_hold_sealing"] is True
     assert saved["rollout_make_way"] == 12 and saved["rollout_workspace_paths"] is True
     assert saved["rollout_let_pass"] is True and saved["rollout_unblock"] == 30
+    assert saved["rollout_safe_draws"] is True and saved["rollout_detour_after"] == 6
     assert main([*args[:6], "2", *args[7:], "--resume"]) == 0
     assert IHVINGATPolicy.load(out / "best.pt").model.config.grid_shape == (16, 16)
     # --init-buffer (repeatable) reaches the config
@@ -510,6 +511,10 @@ def test_sampled_dagger_rollouts_are_seeded_and_leave_the_greedy_path(
         TrainConfig(data=str(data), out="x", rollout_unblock=9, **held)
     with pytest.raises(TrainError, match=r"rollout_unblock -2: expected an int >= 0"):
         TrainConfig(data=str(data), out="x", rollout_make_way=5, rollout_unblock=-2, **held)
+    with pytest.raises(TrainError, match="rollout_safe_draws needs rollout_decode 'sample'"):
+        TrainConfig(data=str(data), out="x", rollout_safe_draws=True)
+    with pytest.raises(TrainError, match=r"rollout_detour_after -3: expected an int >= 0"):
+        TrainConfig(data=str(data), out="x", rollout_detour_after=-3)
     with pytest.raises(TrainError, match="rollout_workspace_paths needs a model with path"):
         train(_config(data, tmp_path / "wp", rollout_workspace_paths=True))
 
@@ -519,11 +524,12 @@ def test_rollouts_run_the_policy_with_hold_sealing(data: Path, monkeypatch) -> N
     from oet_agents.dataset import load_manifest
     from oet_agents.ihvin.policy import IHVINGATPolicy
 
-    made: list[tuple[bool, int, bool, bool, int]] = []
+    made: list[tuple] = []
+    rules = {"hold_sealing": False, "make_way": 0, "workspace_paths": False,
+             "let_pass": False, "unblock": 0, "safe_draws": False, "detour_after": 0}  # fmt: skip
 
     def policy(model, **kwargs):
-        made.append((kwargs["hold_sealing"], kwargs["make_way"], kwargs["workspace_paths"],
-                     kwargs["let_pass"], kwargs["unblock"]))  # fmt: skip
+        made.append(tuple(kwargs.get(k, v) for k, v in rules.items()))
         return IHVINGATPolicy(model, **kwargs)
 
     monkeypatch.setattr(train_module, "IHVINGATPolicy", policy)
@@ -532,12 +538,17 @@ def test_rollouts_run_the_policy_with_hold_sealing(data: Path, monkeypatch) -> N
     scenes = train_module.dagger_scenes(model, spec, 0, 0, 1, "ecbs", time_limit_s=0.5,
                                         max_steps=2, hold_sealing=True, make_way=5,
                                         workspace_paths=True, let_pass=True,
-                                        unblock=7)  # fmt: skip
-    train_module.validation_success(model, spec, 1, "sample", 0.05, hold_sealing=True)
+                                        unblock=7, detour_after=4)  # fmt: skip
+    train_module.validation_success(model, spec, 1, "sample", 0.05, hold_sealing=True,
+                                    safe_draws=True)  # fmt: skip
     train_module.validation_success(model, spec, 1)
     assert scenes and made == [
-        (True, 5, True, True, 7), (True, 0, False, False, 0), (False, 0, False, False, 0)
+        (True, 5, True, True, 7, False, 4),
+        (True, 0, False, False, 0, True, 0),
+        (False, 0, False, False, 0, False, 0),
     ]
+    with pytest.raises(TypeError, match=r"unknown option\(s\) let_pas"):
+        train_module.validation_success(model, spec, 1, let_pas=True)
 
 
 def test_init_buffers_carry_earlier_dagger_states_and_bad_ones_are_named(

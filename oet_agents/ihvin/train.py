@@ -162,6 +162,11 @@ class TrainConfig:
             for this many steps make way for it (``IHVINGATPolicy(unblock=...)``; 0: no).
         rollout_workspace_paths: The rollouts' path features see the whole workspace
             (``IHVINGATPolicy(workspace_paths=True)``; needs a model with path features).
+        rollout_safe_draws: With ``rollout_decode="sample"``: the rollouts' draws keep
+            r_s between the beads (``IHVINGATPolicy(safe_draws=True)``).
+        rollout_detour_after: The rollouts' beads leave their shortest static paths only
+            after this many steps without progress with those moves blocked
+            (``IHVINGATPolicy(detour_after=...)``; 0: no such limit).
         progress: Show tqdm progress bars.
     """
 
@@ -197,6 +202,8 @@ class TrainConfig:
     rollout_let_pass: bool = False
     rollout_unblock: int = 0
     rollout_workspace_paths: bool = False
+    rollout_safe_draws: bool = False
+    rollout_detour_after: int = 0
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -214,10 +221,16 @@ class TrainConfig:
             raise TrainError(
                 f"conflict_weight {self.conflict_weight!r}: expected a finite number >= 0"
             )
+        self.init_buffers = tuple(str(p) for p in self.init_buffers)
+        self._check_rollout()
+        if not (0 <= self.lr_min <= self.lr):
+            raise TrainError(f"lr_min {self.lr_min!r}: expected 0 <= lr_min <= lr ({self.lr})")
+
+    def _check_rollout(self) -> None:
+        """The ``rollout_*`` fields' checks (:class:`TrainError` naming the field)."""
         if self.rollout_decode not in ROLLOUT_DECODES:
             raise TrainError(f"rollout_decode {self.rollout_decode!r}: expected one of "
                              f"{', '.join(ROLLOUT_DECODES)}")  # fmt: skip
-        self.init_buffers = tuple(str(p) for p in self.init_buffers)
         if not 0 <= self.rollout_min_prob < 1:
             raise TrainError(f"rollout_min_prob {self.rollout_min_prob!r}: expected a number "
                              "in [0, 1)")  # fmt: skip
@@ -231,11 +244,15 @@ class TrainConfig:
                              "rollout_hold_sealing")  # fmt: skip
         if not isinstance(self.rollout_unblock, int) or self.rollout_unblock < 0:
             raise TrainError(f"rollout_unblock {self.rollout_unblock!r}: expected an int >= 0")
+        if not isinstance(self.rollout_detour_after, int) or self.rollout_detour_after < 0:
+            raise TrainError(f"rollout_detour_after {self.rollout_detour_after!r}: expected "
+                             "an int >= 0")  # fmt: skip
+        if self.rollout_safe_draws and self.rollout_decode != "sample":
+            raise TrainError(f"rollout_safe_draws needs rollout_decode 'sample', got "
+                             f"{self.rollout_decode!r}")  # fmt: skip
         for name in ("rollout_let_pass", "rollout_unblock"):
             if getattr(self, name) and not self.rollout_make_way:
                 raise TrainError(f"{name} {getattr(self, name)!r} needs rollout_make_way")
-        if not (0 <= self.lr_min <= self.lr):
-            raise TrainError(f"lr_min {self.lr_min!r}: expected 0 <= lr_min <= lr ({self.lr})")
 
     def rollout_options(self) -> dict[str, Any]:
         """The policy options of the validation and DAgger rollouts (``rollout_*``)."""
@@ -247,6 +264,8 @@ class TrainConfig:
             "let_pass": self.rollout_let_pass,
             "unblock": self.rollout_unblock,
             "workspace_paths": self.rollout_workspace_paths,
+            "safe_draws": self.rollout_safe_draws,
+            "detour_after": self.rollout_detour_after,
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -657,15 +676,33 @@ def _case(spec: Any, seq: np.random.SeedSequence) -> tuple[dict[str, Any], int]:
     return config, _reset_seed(seq)
 
 
+#: The rule options a rollout policy takes (:meth:`TrainConfig.rollout_options`'s).
+ROLLOUT_RULES = ("hold_sealing", "make_way", "workspace_paths", "let_pass", "unblock",
+                 "safe_draws", "detour_after")  # fmt: skip
+
+
+def _rollout_policy(
+    model: IHVINGAT, decode: str, min_prob: float, rules: dict[str, Any]
+) -> IHVINGATPolicy:
+    """The raw policy of the validation and DAgger rollouts.
+
+    Raises:
+        TypeError: for a rule that is not one of :data:`ROLLOUT_RULES`.
+    """
+    unknown = sorted(set(rules) - set(ROLLOUT_RULES))
+    if unknown:
+        raise TypeError(f"rollout policy: unknown option(s) {', '.join(unknown)}; expected "
+                        f"some of {', '.join(ROLLOUT_RULES)}")  # fmt: skip
+    return IHVINGATPolicy(model, decode=decode, min_prob=min_prob, **rules)
+
+
 def validation_success(model: IHVINGAT, spec: Any, n_cases: int, decode: str = "argmax",
-                       min_prob: float = 0.0, hold_sealing: bool = False,
-                       make_way: int = 0, workspace_paths: bool = False,
-                       let_pass: bool = False, unblock: int = 0) -> float:  # fmt: skip
+                       min_prob: float = 0.0, **rules: Any) -> float:  # fmt: skip
     """Fraction of the first ``n_cases`` validation cases the raw policy solves.
 
-    ``decode``: ``"argmax"`` (greedy) or ``"sample"`` (seeded by each case; ``min_prob``,
-    ``hold_sealing``, ``make_way``, ``workspace_paths``, ``let_pass`` and ``unblock``:
-    :class:`IHVINGATPolicy`'s).
+    ``decode``: ``"argmax"`` (greedy) or ``"sample"`` (seeded by each case); ``min_prob``
+    and ``rules`` (``hold_sealing``, ``make_way``, ``workspace_paths``, ``let_pass``,
+    ``unblock``, ``safe_draws``, ``detour_after``): :class:`IHVINGATPolicy`'s.
     """
     import oet_gym
     from oet_agents import run_episode
@@ -673,10 +710,7 @@ def validation_success(model: IHVINGAT, spec: Any, n_cases: int, decode: str = "
 
     if n_cases <= 0:
         return math.nan
-    policy = IHVINGATPolicy(model, decode=decode, min_prob=min_prob,
-                            hold_sealing=hold_sealing, make_way=make_way,
-                            workspace_paths=workspace_paths, let_pass=let_pass,
-                            unblock=unblock)  # fmt: skip
+    policy = _rollout_policy(model, decode, min_prob, rules)
     wins = 0
     for i in range(n_cases):
         config, reset_seed = _case(spec, case_seed(spec.seed, "val", i))
@@ -707,23 +741,18 @@ def step_scene(
 def dagger_scenes(model: IHVINGAT, spec: Any, seed: int, rnd: int, n_cases: int,
                   expert_name: str, time_limit_s: float | None = None,
                   max_steps: int | None = None, decode: str = "argmax",
-                  min_prob: float = 0.0, hold_sealing: bool = False,
-                  make_way: int = 0, workspace_paths: bool = False,
-                  let_pass: bool = False, unblock: int = 0) -> list[Scene]:  # fmt: skip
+                  min_prob: float = 0.0, **rules: Any) -> list[Scene]:  # fmt: skip
     """Roll the raw policy out and relabel every visited step with the expert.
 
     ``time_limit_s`` is the expert's limit per step (None: the data set's), ``max_steps``
-    cuts each rollout short (None: the task's step limit), ``decode``, ``min_prob``,
-    ``hold_sealing``, ``make_way``, ``workspace_paths``, ``let_pass`` and ``unblock`` are
-    the policy's (``"argmax"`` or ``"sample"``, seeded by each case).
+    cuts each rollout short (None: the task's step limit), ``decode``, ``min_prob`` and
+    ``rules`` are the policy's (:func:`validation_success`'s; ``"argmax"`` or
+    ``"sample"``, seeded by each case).
     """
     import oet_gym
     from oet_agents import make_policy, run_episode
 
-    policy = IHVINGATPolicy(model, decode=decode, min_prob=min_prob,
-                            hold_sealing=hold_sealing, make_way=make_way,
-                            workspace_paths=workspace_paths, let_pass=let_pass,
-                            unblock=unblock)  # fmt: skip
+    policy = _rollout_policy(model, decode, min_prob, rules)
     limit = spec.time_limit_s if time_limit_s is None else time_limit_s
     expert = make_policy(expert_name, time_limit_s=limit)
     scenes: list[Scene] = []
