@@ -1142,3 +1142,29 @@ def test_shortest_moves_are_the_path_prior_s_best_moves_on_real_states():
         return {a: int(np.flatnonzero(got[k])[-1]) for k, a in enumerate(agents)}
 
     _walk_real_states(decide, episodes=2, steps=6)
+
+
+def test_beads_far_from_the_rest_are_placed_at_once_with_the_same_joint_move(monkeypatch):
+    from oet_agents.ihvin import decode
+
+    rng = np.random.default_rng(3)
+    seen = {"far": 0}
+    place_far = decode._JointMove.place_far
+
+    def counted(self):
+        place_far(self)
+        seen["far"] += int(self.decided.sum())
+
+    def decide(observations, snap):
+        agents = [a for a in observations if snap.status[snap.index(a)] == 0]
+        logits = rng.normal(size=(len(agents), 9)) * 3
+        free = free_cells(snap)
+        monkeypatch.setattr(decode._JointMove, "place_far", counted)
+        fast = safe_decode(snap, agents, logits, free)
+        monkeypatch.setattr(decode._JointMove, "place_far", lambda self: None)
+        slow = safe_decode(snap, agents, logits, free)
+        assert fast == slow
+        return fast
+
+    _walk_real_states(decide, episodes=3, steps=6)
+    assert seen["far"] > 0  # the shortcut did take some beads

@@ -173,6 +173,8 @@ def _decode_once(
 ) -> np.ndarray:
     """The chosen action per row of ``logits``: one pass of :func:`safe_decode`."""
     move = _JointMove(snapshot, rows, logits, free, margin_um)
+    if push is None:
+        move.place_far()
     for k in _decode_order(snapshot, rows, logits, order, push).tolist():
         if move.decided[k]:
             continue  # pushed out of the way already
@@ -254,6 +256,38 @@ class _JointMove:
         self.decided = np.zeros(len(rows), dtype=bool)
         self.slot = np.full(snapshot.n_agents, -1, dtype=np.int64)  # bead row -> agent row
         self.slot[rows] = np.arange(len(rows))
+
+    def place_far(self) -> None:
+        """Take the most likely move of every bead too far from the others to matter.
+
+        A bead whose most likely move keeps, all along, r_s plus one diagonal step from
+        where every other bead stands cannot conflict with any move of theirs, whoever
+        decides first; :meth:`place` would take that move in any order, and the others'
+        checks against it pass whether it has moved or not. So the joint move is the
+        same, with fewer calls of :meth:`place`.
+        """
+        snap = self.snapshot
+        top = self.logits.argmax(axis=1)
+        ks = np.flatnonzero((top != 0) & np.isfinite(self.logits[np.arange(len(top)), top]))
+        if not ks.size:
+            return
+        i = self.rows[ks]
+        cells = snap.cells[i] + ACTION_DELTAS[top[ks]]
+        h, w = snap.grid_shape
+        ok = (cells[:, 0] >= 0) & (cells[:, 0] < h) & (cells[:, 1] >= 0) & (cells[:, 1] < w)
+        ks, i, cells = ks[ok], i[ok], cells[ok]
+        ok = self.free[snap.agent_types[i], cells[:, 0], cells[:, 1]]
+        ks, i, cells = ks[ok], i[ok], cells[ok]
+        if not ks.size:
+            return
+        to = cell_centres(cells, snap.cell_um)
+        there = self.start[self.present]  # every other bead, standing
+        d = min_distance_during_moves(self.start[i][:, None], to[:, None], there[None], there[None])
+        slack = self.limit[i][:, self.present] + np.sqrt(2.0) * snap.cell_um
+        far = np.all((d >= slack) | (self.present[None, :] == i[:, None]), axis=1)
+        ks, i = ks[far], i[far]
+        self.chosen[ks], self.decided[ks] = top[ks], True
+        self.end[i] = to[far]
 
     def place(self, k: int, action: int, depth: int) -> bool:
         """Take move ``action`` for bead ``k`` if it is safe, pushing ``depth`` deep."""
