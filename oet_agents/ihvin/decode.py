@@ -289,18 +289,33 @@ class _JointMove:
         self.chosen[ks], self.decided[ks] = top[ks], True
         self.end[i] = to[far]
 
-    def place(self, k: int, action: int, depth: int) -> bool:
-        """Take move ``action`` for bead ``k`` if it is safe, pushing ``depth`` deep."""
+    def blocking(self, k: int, action: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """Who blocks move ``action`` of bead ``k``, and where it ends; None: not a free cell.
+
+        The blockers are the agent rows (-1: an arrived bead, or one not in this decoding)
+        of the present beads the move comes within their pair's limit of, each bead at
+        its chosen move's end if decided, else where it stands.
+        """
         snap = self.snapshot
         i = int(self.rows[k])
         r, c = snap.cells[i] + ACTION_DELTAS[action]
         h, w = snap.grid_shape
         if not (0 <= r < h and 0 <= c < w) or not self.free[snap.agent_types[i], r, c]:
-            return False
+            return None
         to = cell_centres(np.array([[r, c]]), snap.cell_um)[0]
         others = self.present[self.present != i]
         d = min_distance_during_moves(self.start[i], to, self.start[others], self.end[others])
-        blocked = self.slot[others[d < self.limit[i, others]]]
+        return self.slot[others[d < self.limit[i, others]]], to
+
+    def place(self, k: int, action: int, depth: int) -> bool:
+        """Take move ``action`` for bead ``k`` if it is safe, pushing ``depth`` deep."""
+        snap = self.snapshot
+        found = self.blocking(k, action)
+        if found is None:
+            return False
+        blocked, to = found
+        i = int(self.rows[k])
+        r, c = snap.cells[i] + ACTION_DELTAS[action]
         if blocked.size and (
             depth <= 0
             or np.any(blocked < 0)  # an arrived bead, or one not in this decoding
@@ -817,29 +832,17 @@ def progress_blocked(
     """Per bead: whether none of its ``progress`` moves is open with the others standing.
 
     ``progress`` is ``(len(agents), 9)``, True for the moves to consider (STOP ignored). A
-    move is open when its cell is free for the bead's type and, with every other bead that
-    is present standing where it is, the trap keeps r_s + ``margin_um`` from theirs during
-    the move.
+    move is open when :func:`safe_decode` would take it with every other bead that is
+    present standing where it is: its cell is free for the bead's type, and the trap
+    keeps r_s + ``margin_um`` from theirs during the move.
     """
-    from oet_agents.shield import pair_limits
-
+    rows = np.array([snapshot.index(a) for a in agents], dtype=np.int64)
+    move = _JointMove(snapshot, rows, np.zeros((len(rows), len(ACTION_DELTAS))), free, margin_um)
     out = np.ones(len(agents), dtype=bool)
-    if not len(agents):
-        return out
-    limit = pair_limits(snapshot, margin_um)
-    present = np.flatnonzero((snapshot.status == ACTIVE) | (snapshot.status == ARRIVED))
-    centres = cell_centres(snapshot.cells, snapshot.cell_um)
-    h, w = snapshot.grid_shape
-    for k, a in enumerate(agents):
-        i = snapshot.index(a)
-        others = present[present != i]
-        for m in np.flatnonzero(progress[k, 1:]) + 1:
-            r, c = snapshot.cells[i] + ACTION_DELTAS[m]
-            if not (0 <= r < h and 0 <= c < w) or not free[snapshot.agent_types[i], r, c]:
-                continue
-            to = cell_centres(np.array([[r, c]]), snapshot.cell_um)[0]
-            d = min_distance_during_moves(centres[i], to, centres[others], centres[others])
-            if np.all(d >= limit[i, others]):
+    for k in range(len(agents)):
+        for m in (np.flatnonzero(progress[k, 1:]) + 1).tolist():
+            found = move.blocking(k, m)
+            if found is not None and not found[0].size:
                 out[k] = False
                 break
     return out
