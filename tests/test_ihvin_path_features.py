@@ -170,6 +170,22 @@ def test_workspace_free_changes_nothing_where_the_map_shows_the_whole_workspace(
                                path_features(static, pos, goals))  # fmt: skip
 
 
+def test_workspace_free_is_placed_the_same_for_beads_anywhere_on_the_workspace() -> None:
+    # Beads on the workspace take a slice copy of their workspace map onto the canvas; a
+    # batch with a bead off the workspace takes the general gather for all. Per bead the
+    # features must not depend on which (each bead is computed alone).
+    rng = np.random.default_rng(7)
+    m = 7
+    static = torch.from_numpy((rng.random((m + 1, 16, 16)) > 0.8).astype(np.float32))
+    goals = torch.from_numpy(rng.integers(0, 16, (m + 1, 2))).float()
+    pos = torch.tensor([[0, 0], [0, 15], [15, 0], [15, 15], [3, 9], [8, 8], [12, 2], [-1, 4]])
+    known = torch.from_numpy(rng.random((m + 1, 16, 16)) > 0.3)
+    on = path_features(static[:m], pos[:m].float(), goals[:m], known[:m])
+    mixed = path_features(static, pos.float(), goals, known)
+    torch.testing.assert_close(mixed[:m], on)
+    assert (on[:, :N_ACTIONS] == BLOCKED_PROGRESS).any() and (on[:, N_ACTIONS + 2] == 1).any()
+
+
 def test_the_model_takes_workspace_free_per_bead() -> None:
     model = IHVINGAT(PATHS).eval()
     x = scene(3)

@@ -504,10 +504,8 @@ def path_steps(free: np.ndarray, goal: np.ndarray, centre: tuple[int, int]) -> n
     h, w = free.shape[1:]
     if w > MAX_PATH_WIDTH:
         raise ValueError(f"path_steps: maps at most {MAX_PATH_WIDTH} wide, got {w}")
-    weights = np.left_shift(np.uint64(1), np.arange(w, dtype=np.uint64))
     free = free | goal
-    free_bits = (free.astype(np.uint64) * weights).sum(axis=2, dtype=np.uint64)  # (M, H)
-    reached = (goal.astype(np.uint64) * weights).sum(axis=2, dtype=np.uint64)
+    free_bits, reached = _row_words(free), _row_words(goal)  # (M, H)
     full = np.uint64((1 << w) - 1)
     one = np.uint64(1)
     rr = centre[0] + ACTION_DELTAS[:, 0]
@@ -535,6 +533,14 @@ def path_steps(free: np.ndarray, goal: np.ndarray, centre: tuple[int, int]) -> n
         steps[hit] = k
         todo &= ~hit
     return steps
+
+
+def _row_words(cells: np.ndarray) -> np.ndarray:
+    """``(M, H)`` uint64: each row of ``(M, H, W)`` bool cells as a word, column c as bit c."""
+    m, h, w = cells.shape
+    packed = np.zeros((m, h, 8), dtype=np.uint8)
+    packed[..., : -(-w // 8)] = np.packbits(cells, axis=2, bitorder="little")
+    return packed.view("<u8")[..., 0].astype(np.uint64, copy=False)
 
 
 def path_features(
@@ -592,10 +598,15 @@ def path_features(
             raise ValueError(
                 f"workspace_free must be ({m}, {h}, {w}), got {tuple(workspace_free.shape)}"
             )
-        rows = np.clip(ys[None] - h + pos[:, :1], 0, h - 1)  # (M, 2H) workspace rows
-        cols = np.clip(xs[None] - w + pos[:, 1:], 0, w - 1)
         known = workspace_free.detach().cpu().numpy().astype(bool)
-        free = known[np.arange(m)[:, None, None], rows[:, :, None], cols[:, None, :]] & inside
+        if ((pos >= 0) & (pos < (h, w))).all():  # the workspace lies inside the canvas
+            free = np.zeros_like(inside)
+            for k, (r, c) in enumerate(pos.tolist()):  # one slice copy a bead
+                free[k, h - r : 2 * h - r, w - c : 2 * w - c] = known[k]
+        else:  # a bead off the workspace: the cells nearest the canvas's, masked
+            rows = np.clip(ys[None] - h + pos[:, :1], 0, h - 1)  # (M, 2H) workspace rows
+            cols = np.clip(xs[None] - w + pos[:, 1:], 0, w - 1)
+            free = known[np.arange(m)[:, None, None], rows[:, :, None], cols[:, None, :]] & inside
         free[:, r0 : r0 + h, c0 : c0 + w] = inside[:, r0 : r0 + h, c0 : c0 + w]
     free[:, r0 : r0 + h, c0 : c0 + w] &= static.detach().cpu().numpy() <= 0.5
     free[:, h, w] = True  # where the bead stands
