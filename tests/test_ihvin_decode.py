@@ -980,7 +980,7 @@ def test_unblock_has_the_bead_in_a_stalled_bead_s_way_make_way():
     # which stands on its path, go up the siding (3 cells off row 8), and walks past it
     up = next(k for k, (_, b, _, _) in enumerate(cells) if b == (5, 7))
     past = next(k for k, (a, _, _, _) in enumerate(cells) if a[1] > 7)
-    assert up < past and all(b == (5, 7) for _, b, _, _ in cells[up:past + 1])
+    assert up < past and all(b == (5, 7) for _, b, _, _ in cells[up : past + 1])
     assert snap.status.tolist() == [ACTIVE, ACTIVE]  # nobody lost (the model says stay)
     # the turn ends once the other's own way home keeps clear of ps10_0's: from then on
     # both follow their models again (here: stay)
