@@ -37,7 +37,6 @@ The check runs on the repaired move (a repair can itself bring a bead onto its g
 
 from __future__ import annotations
 
-from collections import Counter
 from collections.abc import Mapping
 from typing import Any
 
@@ -239,16 +238,13 @@ def _short_components(lab: np.ndarray, cells: Any, goals: Any) -> set[int]:
     """
     h, w = lab.shape
 
-    def labels(points: Any) -> Counter[int]:
-        out: Counter[int] = Counter()
-        for r, c in points:
-            r, c = int(r), int(c)
-            if 0 <= r < h and 0 <= c < w and lab[r, c] > 0:
-                out[int(lab[r, c])] += 1
-        return out
+    def labels(points: Any) -> np.ndarray:  # points per label (0: off the grid or blocked)
+        p = np.asarray(points, dtype=np.int64).reshape(-1, 2)
+        on = (p[:, 0] >= 0) & (p[:, 0] < h) & (p[:, 1] >= 0) & (p[:, 1] < w)
+        return np.bincount(lab[p[on, 0], p[on, 1]].ravel(), minlength=int(lab.max()) + 1)
 
     beads, have = labels(cells), labels(goals)
-    return {k for k, n in beads.items() if n > have[k]}
+    return set((np.flatnonzero(beads[1:] > have[1:]) + 1).tolist())
 
 
 def steps_without_progress(
