@@ -488,13 +488,14 @@ def path_prior(
     paths: list[list[int]] = []
     types = snapshot.agent_types[rows]
     goals = snapshot.goals[rows, 0] * w + snapshot.goals[rows, 1]
-    per_type = {int(t): _graph(cache, free, int(t)) for t in np.unique(types)}
-    for t, (graph, fields) in per_type.items():  # the new fields of a type in one go
-        _add_fields(graph, fields, {int(g) for g in goals[types == t]})
     weights = np.broadcast_to(np.asarray(arrival_cost, dtype=np.float64), (n,))
     if not np.all(weights >= 0):
         raise ValueError(f"path_prior: arrival_cost must be >= 0, got {arrival_cost!r}")
     arrivals = weights > 0
+    with_paths = yield_cost > 0 or bool(arrivals.any())
+    per_type = {int(t): _graph(cache, free, int(t)) for t in np.unique(types)}
+    for t, (graph, fields) in per_type.items():  # the new fields of a type in one go
+        _add_fields(graph, fields, {int(g) for g in goals[types == t]}, descent=with_paths)
     costs = {t: graph.move_costs(wait_cost) for t, (graph, _) in per_type.items()}
     moves = np.zeros(out.shape, dtype=bool)  # the moves with a finite score
     for k in range(n):
@@ -506,7 +507,7 @@ def path_prior(
         out[k, ok] = -(dist[v[ok]] + costs[int(types[k])][ok])
         moves[k] = ok
         remaining[k] = dist[u]
-        paths.append(_descend(dist, descent, u) if yield_cost > 0 or arrivals.any() else [])
+        paths.append(_descend(dist, descent, u) if with_paths else [])
     # graph.nbr follows ACTION_DELTAS: a move's cell is the bead's plus its delta
     nxt_cells = np.where(moves[:, :, None], nxt_cells + ACTION_DELTAS[None], nxt_cells)
     arrive = np.all(nxt_cells == snapshot.goals[rows][:, None, :], axis=2)  # (n, 9)
@@ -624,13 +625,21 @@ def _footprint(snapshot: TaskSnapshot, goal: int, kind: int, cache: dict) -> np.
     return hit
 
 
-def _add_fields(graph: Any, fields: dict, goals: set[int]) -> None:
-    """Add the distance field and steepest descent of each new goal to ``fields``."""
+def _add_fields(graph: Any, fields: dict, goals: set[int], descent: bool = False) -> None:
+    """Add the distance field of each new goal to ``fields``, with ``descent`` its steepest descent.
+
+    ``fields[goal]`` is ``(distances, descent)``, the descent None until asked for (only
+    the paths need it, and it costs as much as the field).
+    """
     todo = sorted(goals - set(fields))
+    if todo:
+        graph.prefetch(todo)
+        for g in todo:
+            fields[g] = (graph.distances_to(g), None)
+    todo = sorted(g for g in goals if fields[g][1] is None) if descent else []
     if not todo:
         return
-    graph.prefetch(todo)
-    dist_all = np.stack([graph.distances_to(g) for g in todo])  # (G, cells)
+    dist_all = np.stack([fields[g][0] for g in todo])  # (G, cells)
     nbr = graph.nbr[:, 1:]
     step = np.where(nbr >= 0, dist_all[:, np.maximum(nbr, 0)] + graph.move_costs(0)[1:], np.inf)
     descent_all = nbr[np.arange(graph.n_cells)[None, :], np.argmin(step, axis=2)]
@@ -650,7 +659,7 @@ def static_path(
     w = snapshot.grid_shape[1]
     graph, fields = _graph(graphs if graphs is not None else {}, free, int(snapshot.agent_types[i]))
     goal = int(snapshot.goals[i, 0]) * w + int(snapshot.goals[i, 1])
-    _add_fields(graph, fields, {goal})
+    _add_fields(graph, fields, {goal}, descent=True)
     dist, descent = fields[goal]
     u = int(snapshot.cells[i, 0]) * w + int(snapshot.cells[i, 1])
     path = [u, *_descend(dist, descent, u)]
