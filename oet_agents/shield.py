@@ -213,7 +213,7 @@ def _cut_off(
     for t in np.unique(snapshot.agent_types[active & ~arriving]).tolist():
         goals = [(int(r), int(c)) for r, c in snapshot.free_goals[t]]
         of_t = active & (snapshot.agent_types == t)
-        before_lab, _ = label(free[t], structure=eight)
+        before_lab = _free_labels(free, t)
         after_lab, _ = label(after[t], structure=eight)
         if _short_components(before_lab, snapshot.cells[of_t], goals):
             continue  # already short of goals somewhere: not this move's doing
@@ -226,6 +226,31 @@ def _cut_off(
                 cut.add(i)
     ids = snapshot.agent_ids
     return {ids[i] for i in np.flatnonzero(arriving).tolist()}, {ids[i] for i in cut}
+
+
+def _free_labels(free: np.ndarray, t: int) -> np.ndarray:
+    """``scipy.ndimage.label`` of ``free[t]``, 8-connected, kept for the last ``free`` seen.
+
+    The free cells change only when a bead arrives, and the sealing check labels them at
+    every step (several times when it tries the arrivals one by one).
+    """
+    from scipy.ndimage import label
+
+    key = (free.shape, free.tobytes())
+    last = _FREE_LABELS.get("last")
+    if last is None or last[0] != key:  # replaced whole: a thread keeps the entry it read
+        last = (key, {})
+        _FREE_LABELS["last"] = last
+    lab = last[1].get(t)
+    if lab is None:
+        lab, _ = label(free[t], structure=np.ones((3, 3), dtype=bool))
+        lab.flags.writeable = False
+        last[1][t] = lab
+    return lab
+
+
+#: :func:`_free_labels`' last free cells and their labels per type.
+_FREE_LABELS: dict[str, tuple[tuple, dict[int, np.ndarray]]] = {}
 
 
 def _short_components(lab: np.ndarray, cells: Any, goals: Any) -> set[int]:

@@ -213,3 +213,22 @@ def test_an_arrival_that_walls_off_a_goal_another_bead_needs_is_caught():
     shielded = ShieldedPolicy(_Left(), expert="cbs", patience=5)
     m = run_episode(oet_gym.parallel_env(**cfg), shielded, seed=0)
     assert m.success and m.escapes == m.collisions == 0
+
+
+def test_the_free_cell_labels_are_kept_only_for_the_same_free_cells():
+    from scipy.ndimage import label
+
+    from oet_agents.shield import _free_labels
+
+    rng = np.random.default_rng(3)
+    free = rng.random((3, 12, 12)) > 0.4
+    eight = np.ones((3, 3), dtype=bool)
+    for t in range(3):
+        np.testing.assert_array_equal(_free_labels(free, t), label(free[t], structure=eight)[0])
+    assert _free_labels(free, 1) is _free_labels(free.copy(), 1)  # same cells: kept
+    walled = free.copy()
+    walled[1, :, 6] = False  # a wall down the middle splits type 1's cells
+    got = _free_labels(walled, 1)
+    np.testing.assert_array_equal(got, label(walled[1], structure=eight)[0])
+    assert got.max() > label(free[1], structure=eight)[0].max() or not free[1].any()
+    np.testing.assert_array_equal(_free_labels(free, 1), label(free[1], structure=eight)[0])
