@@ -1168,3 +1168,37 @@ def test_beads_far_from_the_rest_are_placed_at_once_with_the_same_joint_move(mon
 
     _walk_real_states(decide, episodes=3, steps=6)
     assert seen["far"] > 0  # the shortcut did take some beads
+
+
+def test_yield_arrivals_has_a_bead_whose_arrival_lengthens_another_s_path_wait():
+    from oet_agents.ihvin.decode import arrival_lengthening
+
+    env = oet_gym.parallel_env(**dict(SMALL, **GOAL_ON_THE_WAY, goal_assignment="off"))
+    observations, infos = env.reset(seed=0)
+    snap = next(iter(infos.values()))["snapshot"]
+    a, b = snap.agent_ids  # b's goal, one cell below it, lies on a's way along row 8
+    free = free_cells(snap)
+    longer = arrival_lengthening(snap, b, free)
+    assert set(longer) == {a} and longer[a] >= 1.0
+    assert arrival_lengthening(snap, a, free) == {}  # a's goal is in nobody's way
+    down = int(Action.DOWN)
+    rows = np.full((2, 9), -3.0)
+    rows[0, 0] = 9.0  # a: stay
+    rows[1, down], rows[1, 0] = 9.0, 3.0  # b: arrive, else stay
+
+    def policy(**options):
+        model = _fixed_logits_model(rows)
+        return IHVINGATPolicy(model, jit=False, hold_sealing=True, make_way=10, **options)
+
+    assert policy().act(observations, infos)[b] == down  # without the rule b arrives
+    waits = policy(yield_arrivals=1)
+    assert waits.act(observations, infos)[b] == 0
+    assert waits._making == {b: (a, 1, "seal")}  # and makes way for a
+    waits._making.clear()
+    assert waits.act(observations, infos)[b] == down  # once per goal
+    # a lengthening below the threshold is not worth the wait
+    assert policy(yield_arrivals=int(np.ceil(longer[a])) + 1).act(observations, infos)[b] == down
+    with pytest.raises(ValueError, match="yield_arrivals needs make_way"):
+        IHVINGATPolicy(_fixed_logits_model(rows), jit=False, hold_sealing=True, yield_arrivals=2)
+    with pytest.raises(ValueError, match="yield_arrivals must be an int >= 0"):
+        policy(yield_arrivals=-1)

@@ -54,6 +54,7 @@ from oet_gym.types import AgentID
 
 __all__ = [
     "ORDERS",
+    "arrival_lengthening",
     "detour_scores",
     "free_cells",
     "give_way_scores",
@@ -603,6 +604,47 @@ def _arrival_costs(
             d = fields[int(goals[j])][0][int(cells[j])]
             longer += CUT_OFF_CELLS if not np.isfinite(d) else max(float(d - remaining[j]), 0.0)
         out[k, arrive[k]] = longer
+    return out
+
+
+def arrival_lengthening(
+    snapshot: TaskSnapshot, agent: AgentID, free: np.ndarray, graphs: dict | None = None
+) -> dict[AgentID, float]:
+    """How much longer the other active beads' static paths get if ``agent`` arrives now.
+
+    ``agent`` stands fixed on its goal from then on, a static obstacle
+    (:func:`oet_agents.mapf.problem.arrived_footprint`, as the free cells of the next
+    step will have it). Per active bead whose shortest static path (:func:`static_path`,
+    its cell included) passes where ``agent`` would block it: the extra cells of its
+    shortest path around it (:data:`CUT_OFF_CELLS` for a bead it would cut off). Beads
+    whose goal is out of reach already are left out. ``graphs`` as in :func:`path_prior`.
+    """
+    cache = graphs if graphs is not None else {}
+    i = snapshot.index(agent)
+    w = snapshot.grid_shape[1]
+    goal = int(snapshot.goals[i, 0]) * w + int(snapshot.goals[i, 1])
+    blocked = _footprint(snapshot, goal, int(snapshot.agent_types[i]), cache)
+    out: dict[AgentID, float] = {}
+    after = None
+    for j in np.flatnonzero(snapshot.status == ACTIVE).tolist():
+        if j == i:
+            continue
+        b = snapshot.agent_ids[j]
+        t = int(snapshot.agent_types[j])
+        path = static_path(snapshot, b, free, cache)
+        if not blocked[t, path[:, 0] * w + path[:, 1]].any():
+            continue
+        g = int(snapshot.goals[j, 0]) * w + int(snapshot.goals[j, 1])
+        u = int(snapshot.cells[j, 0]) * w + int(snapshot.cells[j, 1])
+        before = _graph(cache, free, t)[1][g][0][u]
+        if not np.isfinite(before):
+            continue
+        if after is None:
+            after = free & ~blocked.reshape(free.shape)
+        graph, fields = _graph(cache, after, t)
+        _add_fields(graph, fields, {g})
+        d = fields[g][0][u]
+        out[b] = CUT_OFF_CELLS if not np.isfinite(d) else max(float(d - before), 0.0)
     return out
 
 

@@ -145,6 +145,7 @@ class IHVINGATPolicy:
         workspace_paths: bool = False,
         safe_draws: bool = False,
         detour_after: int = 0,
+        yield_arrivals: int = 0,
     ) -> None:
         """Wrap ``model`` (put in eval mode; it is not copied).
 
@@ -267,6 +268,9 @@ class IHVINGATPolicy:
                 (:func:`~oet_agents.ihvin.decode.progress_blocked`); then the model's other
                 moves too. Waiting costs no path; most of the model's detours (dodges of
                 beads that would have passed anyway) do. 0: no such limit.
+            yield_arrivals: With ``make_way``: a bead whose arrival would make another
+                active bead's static path this many cells longer or more stays and makes
+                way for it instead, once per goal (:meth:`_yield_arrivals`). 0: off.
 
         Raises:
             ValueError: for an unknown ``decode`` or ``order``, a negative margin, noise,
@@ -299,7 +303,7 @@ class IHVINGATPolicy:
                              f"None, got {stall_patience!r}")  # fmt: skip
         counts = {"yield_horizon": yield_horizon, "push_depth": push_depth,
                   "give_way": give_way, "make_way": make_way, "unblock": unblock,
-                  "detour_after": detour_after}  # fmt: skip
+                  "detour_after": detour_after, "yield_arrivals": yield_arrivals}  # fmt: skip
         for name, value in counts.items():
             if not isinstance(value, int) or value < 0:
                 raise ValueError(f"IHVINGATPolicy: {name} must be an int >= 0, got {value!r}")
@@ -316,7 +320,7 @@ class IHVINGATPolicy:
         if path_prior > 0 and decode != "safe":
             raise ValueError("IHVINGATPolicy: path_prior needs decode='safe' (the argmax "
                              f"decoding is the model's own), got decode={decode!r}")  # fmt: skip
-        _check_rules(decode, hold_sealing, make_way, let_pass, unblock)
+        _check_rules(decode, hold_sealing, make_way, let_pass, unblock, yield_arrivals)
         if safe_draws and decode != "sample":
             raise ValueError(f"IHVINGATPolicy: safe_draws needs decode='sample', got "
                              f"decode={decode!r}")  # fmt: skip
@@ -350,6 +354,7 @@ class IHVINGATPolicy:
         self.workspace_paths = bool(workspace_paths)
         self.safe_draws = bool(safe_draws)
         self.detour_after = int(detour_after)
+        self.yield_arrivals = int(yield_arrivals)
         self.reset()
 
     @classmethod
@@ -374,6 +379,7 @@ class IHVINGATPolicy:
         # bead making way -> (for whom, since, why: "seal" held back, "block" in the way)
         self._making: dict[AgentID, tuple[AgentID, int, str]] = {}
         self._progress: dict[AgentID, tuple[float, int, tuple[int, int]]] = {}  # unblock
+        self._yielded: set[tuple[AgentID, tuple[int, int]]] = set()  # (bead, goal)
         self._step = 0
 
     def _stalled(self, snapshot: Any, agents: list[AgentID]) -> np.ndarray:
@@ -544,7 +550,49 @@ class IHVINGATPolicy:
         chosen, held = self._unseal(snapshot, active, keys, chosen)
         if self.make_way and held:
             self._start_making_way(snapshot, held)
+        if self.yield_arrivals:
+            chosen = self._yield_arrivals(snapshot, active, chosen)
         return chosen
+
+    def _yield_arrivals(
+        self, snapshot: Any, active: list[AgentID], chosen: dict[AgentID, int]
+    ) -> dict[AgentID, int]:
+        """``yield_arrivals``: an arrival that lengthens another bead's path waits for it.
+
+        A bead whose move arrives, and whose arrival would make another active bead's
+        static path ``yield_arrivals`` cells longer or more
+        (:func:`~oet_agents.ihvin.decode.arrival_lengthening`), stays and makes way for the
+        bead it lengthens most (a ``make_way`` turn, as for an arrival that seals a goal
+        off: it ends once its goal keeps clear of that bead's path). Once per bead and
+        goal, and only where staying keeps the constraints with this step's other moves.
+        """
+        from oet_agents.ihvin.decode import _arrives, arrival_lengthening, free_cells
+        from oet_agents.shield import violations
+
+        free = free_cells(snapshot, self._free)
+        out = dict(chosen)
+        for a in sorted(active):
+            if a in self._making or not _arrives(snapshot, a, out[a]):
+                continue
+            r, c = (int(x) for x in snapshot.goals[snapshot.index(a)])
+            goal = (r, c)
+            if (a, goal) in self._yielded:
+                continue
+            longer = arrival_lengthening(snapshot, a, free, self._graphs)
+            if not longer:
+                continue
+            b = max(sorted(longer), key=longer.__getitem__)
+            if longer[b] < self.yield_arrivals:
+                continue
+            trial = {**out, a: 0}
+            if violations(snapshot, trial, free, self.margin_um):
+                continue  # staying would bring it too close to a bead moving in
+            out = trial
+            self._yielded.add((a, goal))
+            self._making[a] = (b, self._step, "seal")
+            if self._making.get(b, (None,))[0] == a:
+                del self._making[b]  # b cannot pass before a lets it by: a goes first
+        return out
 
     def _make_way(
         self, snapshot: Any, active: list[AgentID], allowed: np.ndarray, chosen: dict[AgentID, int]
@@ -775,7 +823,12 @@ def _steps_without_progress(
 
 
 def _check_rules(
-    decode: str, hold_sealing: bool, make_way: int, let_pass: bool, unblock: int
+    decode: str,
+    hold_sealing: bool,
+    make_way: int,
+    let_pass: bool,
+    unblock: int,
+    yield_arrivals: int = 0,
 ) -> None:
     """Each of ``IHVINGATPolicy``'s sealing and make-way rules with the ones it needs."""
     if hold_sealing and decode == "safe":
@@ -790,6 +843,9 @@ def _check_rules(
     if unblock and not make_way:
         raise ValueError("IHVINGATPolicy: unblock needs make_way (it is what the beads "
                          "in a stalled bead's way do)")  # fmt: skip
+    if yield_arrivals and not make_way:
+        raise ValueError("IHVINGATPolicy: yield_arrivals needs make_way (it is what the "
+                         "bead that waits does)")  # fmt: skip
 
 
 def _check_sampling(decode: str, temperature: float, min_prob: float) -> None:
