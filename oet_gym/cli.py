@@ -494,6 +494,7 @@ def _train(args: argparse.Namespace) -> int:
             rollout_workspace_paths=args.rollout_workspace_paths,
             rollout_safe_draws=args.rollout_safe_draws,
             rollout_detour_after=args.rollout_detour_after,
+            rollout_yield_arrivals=args.rollout_yield_arrivals,
             progress=not args.quiet,
         )
     except TrainError as exc:
@@ -682,6 +683,14 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         metavar="STEPS",
         help="the rollouts' beads leave their shortest static paths only after STEPS steps "
         "without progress with those moves blocked (default 0: no such limit)",
+    )
+    tr.add_argument(
+        "--rollout-yield-arrivals",
+        type=int,
+        default=0,
+        metavar="CELLS",
+        help="with --rollout-make-way: an arrival that would make another bead's static "
+        "path CELLS longer waits and makes way for it (default 0: no)",
     )
     tr.add_argument(
         "--mask-logits",

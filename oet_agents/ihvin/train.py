@@ -167,6 +167,9 @@ class TrainConfig:
         rollout_detour_after: The rollouts' beads leave their shortest static paths only
             after this many steps without progress with those moves blocked
             (``IHVINGATPolicy(detour_after=...)``; 0: no such limit).
+        rollout_yield_arrivals: With ``rollout_make_way``: an arrival that would make
+            another bead's static path this many cells longer waits and makes way for it
+            (``IHVINGATPolicy(yield_arrivals=...)``; 0: no).
         progress: Show tqdm progress bars.
     """
 
@@ -204,6 +207,7 @@ class TrainConfig:
     rollout_workspace_paths: bool = False
     rollout_safe_draws: bool = False
     rollout_detour_after: int = 0
+    rollout_yield_arrivals: int = 0
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -247,10 +251,13 @@ class TrainConfig:
         if not isinstance(self.rollout_detour_after, int) or self.rollout_detour_after < 0:
             raise TrainError(f"rollout_detour_after {self.rollout_detour_after!r}: expected "
                              "an int >= 0")  # fmt: skip
+        if not isinstance(self.rollout_yield_arrivals, int) or self.rollout_yield_arrivals < 0:
+            raise TrainError(f"rollout_yield_arrivals {self.rollout_yield_arrivals!r}: "
+                             "expected an int >= 0")  # fmt: skip
         if self.rollout_safe_draws and self.rollout_decode != "sample":
             raise TrainError(f"rollout_safe_draws needs rollout_decode 'sample', got "
                              f"{self.rollout_decode!r}")  # fmt: skip
-        for name in ("rollout_let_pass", "rollout_unblock"):
+        for name in ("rollout_let_pass", "rollout_unblock", "rollout_yield_arrivals"):
             if getattr(self, name) and not self.rollout_make_way:
                 raise TrainError(f"{name} {getattr(self, name)!r} needs rollout_make_way")
 
@@ -266,6 +273,7 @@ class TrainConfig:
             "workspace_paths": self.rollout_workspace_paths,
             "safe_draws": self.rollout_safe_draws,
             "detour_after": self.rollout_detour_after,
+            "yield_arrivals": self.rollout_yield_arrivals,
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -678,7 +686,7 @@ def _case(spec: Any, seq: np.random.SeedSequence) -> tuple[dict[str, Any], int]:
 
 #: The rule options a rollout policy takes (:meth:`TrainConfig.rollout_options`'s).
 ROLLOUT_RULES = ("hold_sealing", "make_way", "workspace_paths", "let_pass", "unblock",
-                 "safe_draws", "detour_after")  # fmt: skip
+                 "safe_draws", "detour_after", "yield_arrivals")  # fmt: skip
 
 
 def _rollout_policy(
