@@ -128,9 +128,10 @@ def make_policy(name_or_path: str, **kwargs: Any) -> Policy:
     (:data:`oet_agents.ihvin.policy.SHIPPED_SAMPLED`) with ``decode="sample"`` among the
     moves at least 5 % likely, its arrivals that would wall another bead off from its
     goals drawn again and such a bead stepping off the other's way, the path features
-    over the whole workspace, its draws kept r_s apart and its detours kept for a bead
-    that is stuck (:data:`oet_agents.ihvin.policy.SAMPLED`): the raw policy with the
-    fewest losses and the shortest paths.
+    over the whole workspace, its draws kept r_s apart, its detours kept for a bead
+    that is stuck and its arrivals in another bead's way held until that bead has passed
+    (:data:`oet_agents.ihvin.policy.SAMPLED`): the raw policy with the fewest losses and
+    the shortest paths.
 
     Raises:
         ValueError: for an unknown name (the message lists the known ones), or a checkpoint

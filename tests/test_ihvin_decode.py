@@ -526,6 +526,7 @@ def test_the_sampled_checkpoint_ships_with_its_card_and_replays_a_seed():
     assert sampled.make_way == SAMPLED["make_way"] > 0 and sampled.workspace_paths
     assert sampled.let_pass and sampled.unblock == SAMPLED["unblock"] > 0
     assert sampled.safe_draws and sampled.detour_after == SAMPLED["detour_after"] > 0
+    assert sampled.yield_arrivals == SAMPLED["yield_arrivals"] > 0
     assert make_policy("ihvin-gat-sampled", min_prob=0.0).min_prob == 0.0
 
 

@@ -73,12 +73,15 @@ GUIDED: dict[str, float | bool | int] = {
 #: way of a bead stalled for 20 steps make way for it too (``unblock``; docs/ihvin_gat.md,
 #: *Letting the other bead pass*); the draws keep the beads r_s apart (``safe_draws``) and
 #: a bead leaves its shortest static paths only when stuck for 8 steps (``detour_after``;
-#: docs/ihvin_gat.md, *Waiting instead of detouring*).
+#: docs/ihvin_gat.md, *Waiting instead of detouring*); an arrival that would make another
+#: bead's static path 4 cells longer or more waits and makes way for it (``yield_arrivals``;
+#: docs/ihvin_gat.md, *Arrivals that wait for the bead they would lengthen*).
 SAMPLED: dict[str, str | float | bool | int] = {"decode": "sample", "min_prob": 0.05,
                                                 "hold_sealing": True, "make_way": 20,
                                                 "let_pass": True, "unblock": 20,
                                                 "workspace_paths": True, "safe_draws": True,
-                                                "detour_after": 8}  # fmt: skip
+                                                "detour_after": 8,
+                                                "yield_arrivals": 4}  # fmt: skip
 
 #: File name (in ``oet_agents/checkpoints/``) of the checkpoint that ships with the package:
 #: trained on the expert's actions, for the argmax, safe and guided decodings and the shield.
