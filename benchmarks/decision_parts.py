@@ -10,6 +10,7 @@ figure kept per part is its best replay (the least disturbed by the rest of the 
 of the mean per warm step (steps after each episode's first).
 
     python benchmarks/decision_parts.py [--beads 25] [--seeds 20] [--repeats 3] [--threads 1]
+        [--options JSON]      # policy options over SAMPLED, e.g. '{"yield_arrivals": 0}'
 
 The parts nest (indented under the part that calls them). With one torch thread (the
 default) the per-bead branches run on the calling thread, so the parts add up to the
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import json
 import sys
 import time
 from pathlib import Path
@@ -52,13 +54,16 @@ PARTS = [
     (IHVINGATPolicy, "_draw", "  draw (safe_draws: safe_decode)"),
     (decode, "safe_decode", "    safe_decode"),
     (IHVINGATPolicy, "_sealing_rules", "  sealing and make-way rules"),
+    (IHVINGATPolicy, "_yield_arrivals", "    yield_arrivals"),
     (shield, "sealing_arrivals", "  sealing check (all calls)"),
 ]
 TOTALS: collections.Counter = collections.Counter()
 
 
 def _timed(owner: Any, name: str, label: str) -> None:
-    inner = getattr(owner, name)
+    inner = getattr(owner, name, None)
+    if inner is None:  # a part an older checkout does not have
+        return
 
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         t0 = time.perf_counter()
@@ -107,14 +112,20 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=6)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--options", type=json.loads, default={}, metavar="JSON",
+                        help="policy options over SAMPLED for the timed policy (the states "
+                        "stay those of SAMPLED)")  # fmt: skip
     args = parser.parse_args()
+    if not isinstance(args.options, dict):
+        parser.error(f"--options must be a JSON object, got {args.options!r}")
     torch.set_num_threads(args.threads)
     print(machine_info())
     episodes = record(args.beads, args.seeds, args.steps)
     warm = sum(max(len(e) - 1, 0) for e in episodes)
     if not warm:
         raise SystemExit("decision_parts: no warm step recorded (every bead arrived at once?)")
-    pol = IHVINGATPolicy.load(str(shipped_checkpoint(SHIPPED_SAMPLED)), **SAMPLED)
+    options = {**SAMPLED, **args.options}
+    pol = IHVINGATPolicy.load(str(shipped_checkpoint(SHIPPED_SAMPLED)), **options)
     first = episodes[0][0]
     for _ in range(3):  # compile and warm up
         pol.act(*first)
@@ -134,8 +145,9 @@ def main() -> None:
             best[label] = min(best.get(label, np.inf), per_step)
     print(f"{args.beads} beads, {warm} warm steps of {args.seeds} episodes, {args.threads} torch "
           f"thread(s), best of {args.repeats} replays, ms per step:")  # fmt: skip
-    for _, _, label in PARTS:
-        print(f"  {label:<40s} {best[label]:7.2f}")
+    for owner, name, label in PARTS:
+        if hasattr(owner, name):
+            print(f"  {label:<40s} {best[label]:7.2f}")
 
 
 if __name__ == "__main__":

@@ -608,7 +608,11 @@ def _arrival_costs(
 
 
 def arrival_lengthening(
-    snapshot: TaskSnapshot, agent: AgentID, free: np.ndarray, graphs: dict | None = None
+    snapshot: TaskSnapshot,
+    agent: AgentID,
+    free: np.ndarray,
+    graphs: dict | None = None,
+    paths: dict | None = None,
 ) -> dict[AgentID, float]:
     """How much longer the other active beads' static paths get if ``agent`` arrives now.
 
@@ -617,23 +621,29 @@ def arrival_lengthening(
     step will have it). Per active bead whose shortest static path (:func:`static_path`,
     its cell included) passes where ``agent`` would block it: the extra cells of its
     shortest path around it (:data:`CUT_OFF_CELLS` for a bead it would cut off). Beads
-    whose goal is out of reach already are left out. ``graphs`` as in :func:`path_prior`.
+    whose goal is out of reach already are left out. ``graphs`` as in :func:`path_prior`;
+    ``paths``, an optional dict a caller keeps for this snapshot, keeps the active beads'
+    static paths for the next bead asked about.
     """
     cache = graphs if graphs is not None else {}
     i = snapshot.index(agent)
     w = snapshot.grid_shape[1]
     goal = int(snapshot.goals[i, 0]) * w + int(snapshot.goals[i, 1])
     blocked = _footprint(snapshot, goal, int(snapshot.agent_types[i]), cache)
+    ways = None if paths is None else paths.get("ways")
+    if ways is None:  # every active bead's path, in one flat array of cells
+        rows = np.flatnonzero(snapshot.status == ACTIVE)
+        each = [static_path(snapshot, snapshot.agent_ids[j], free, cache) for j in rows.tolist()]
+        flat = np.concatenate([p[:, 0] * w + p[:, 1] for p in each])
+        ways = (flat, np.repeat(rows, [len(p) for p in each]))
+        if paths is not None:
+            paths["ways"] = ways
+    flat, owner = ways
+    crossed = np.unique(owner[blocked[snapshot.agent_types[owner], flat]])
     out: dict[AgentID, float] = {}
     after = None
-    for j in np.flatnonzero(snapshot.status == ACTIVE).tolist():
-        if j == i:
-            continue
-        b = snapshot.agent_ids[j]
+    for j in crossed[crossed != i].tolist():
         t = int(snapshot.agent_types[j])
-        path = static_path(snapshot, b, free, cache)
-        if not blocked[t, path[:, 0] * w + path[:, 1]].any():
-            continue
         g = int(snapshot.goals[j, 0]) * w + int(snapshot.goals[j, 1])
         u = int(snapshot.cells[j, 0]) * w + int(snapshot.cells[j, 1])
         before = _graph(cache, free, t)[1][g][0][u]
@@ -644,7 +654,9 @@ def arrival_lengthening(
         graph, fields = _graph(cache, after, t)
         _add_fields(graph, fields, {g})
         d = fields[g][0][u]
-        out[b] = CUT_OFF_CELLS if not np.isfinite(d) else max(float(d - before), 0.0)
+        out[snapshot.agent_ids[j]] = (
+            CUT_OFF_CELLS if not np.isfinite(d) else max(float(d - before), 0.0)
+        )
     return out
 
 

@@ -574,6 +574,7 @@ class IHVINGATPolicy:
 
         free = free_cells(snapshot, self._free)
         out = dict(chosen)
+        paths: dict[str, Any] = {}  # the static paths of this step
         for a in sorted(active):
             if a in self._making or not _arrives(snapshot, a, out[a]):
                 continue
@@ -581,7 +582,7 @@ class IHVINGATPolicy:
             goal = (r, c)
             if (a, goal) in self._yielded:
                 continue
-            longer = arrival_lengthening(snapshot, a, free, self._graphs)
+            longer = arrival_lengthening(snapshot, a, free, self._graphs, paths)
             if not longer:
                 continue
             b = max(sorted(longer), key=longer.__getitem__)
