@@ -594,16 +594,30 @@ def _arrival_costs(
         crossed = np.zeros(n, dtype=bool)
         crossed[owner[hit]] = True
         crossed[k] = False
-        longer = 0.0
-        after = None
-        for j in np.flatnonzero(crossed & reach).tolist():
-            if after is None:
-                after = free & ~blocked.reshape(free.shape)
-            graph, fields = _graph(cache, after, int(types[j]))
-            _add_fields(graph, fields, {int(goals[j])})
-            d = fields[int(goals[j])][0][int(cells[j])]
-            longer += CUT_OFF_CELLS if not np.isfinite(d) else max(float(d - remaining[j]), 0.0)
-        out[k, arrive[k]] = longer
+        beads = [(int(types[j]), int(goals[j]), int(cells[j]), float(remaining[j]))
+                 for j in np.flatnonzero(crossed & reach).tolist()]  # fmt: skip
+        out[k, arrive[k]] = sum(_longer_paths(blocked, free, cache, beads), 0.0)
+    return out
+
+
+def _longer_paths(
+    blocked: np.ndarray, free: np.ndarray, cache: dict, beads: list[tuple[int, int, int, float]]
+) -> list[float]:
+    """Per bead ``(type, goal, cell, distance now)``: how much longer its path gets.
+
+    Around ``blocked``, an arrived footprint (:func:`_footprint`): the distances are
+    recomputed on ``free`` less it (its graphs go into ``cache``), :data:`CUT_OFF_CELLS`
+    for a bead it cuts off.
+    """
+    out: list[float] = []
+    if not beads:
+        return out
+    after = free & ~blocked.reshape(free.shape)
+    for t, goal, cell, before in beads:
+        graph, fields = _graph(cache, after, t)
+        _add_fields(graph, fields, {goal})
+        d = fields[goal][0][cell]
+        out.append(CUT_OFF_CELLS if not np.isfinite(d) else max(float(d - before), 0.0))
     return out
 
 
@@ -640,24 +654,16 @@ def arrival_lengthening(
             paths["ways"] = ways
     flat, owner = ways
     crossed = np.unique(owner[blocked[snapshot.agent_types[owner], flat]])
-    out: dict[AgentID, float] = {}
-    after = None
+    ids, beads = [], []
     for j in crossed[crossed != i].tolist():
         t = int(snapshot.agent_types[j])
         g = int(snapshot.goals[j, 0]) * w + int(snapshot.goals[j, 1])
         u = int(snapshot.cells[j, 0]) * w + int(snapshot.cells[j, 1])
-        before = _graph(cache, free, t)[1][g][0][u]
-        if not np.isfinite(before):
-            continue
-        if after is None:
-            after = free & ~blocked.reshape(free.shape)
-        graph, fields = _graph(cache, after, t)
-        _add_fields(graph, fields, {g})
-        d = fields[g][0][u]
-        out[snapshot.agent_ids[j]] = (
-            CUT_OFF_CELLS if not np.isfinite(d) else max(float(d - before), 0.0)
-        )
-    return out
+        before = float(_graph(cache, free, t)[1][g][0][u])
+        if np.isfinite(before):  # beads already cut off are left out
+            ids.append(snapshot.agent_ids[j])
+            beads.append((t, g, u, before))
+    return dict(zip(ids, _longer_paths(blocked, free, cache, beads), strict=True))
 
 
 def _footprint(snapshot: TaskSnapshot, goal: int, kind: int, cache: dict) -> np.ndarray:

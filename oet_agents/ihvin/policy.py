@@ -593,9 +593,7 @@ class IHVINGATPolicy:
                 continue  # staying would bring it too close to a bead moving in
             out = trial
             self._yielded.add((a, goal))
-            self._making[a] = (b, self._step, "seal")
-            if self._making.get(b, (None,))[0] == a:
-                del self._making[b]  # b cannot pass before a lets it by: a goes first
+            self._start_turn(a, b)
         return out
 
     def _make_way(
@@ -666,9 +664,13 @@ class IHVINGATPolicy:
                 continue  # held with another arrival of the step; alone it seals nothing
             here = snapshot.cells[snapshot.index(a)]
             b = min(cut, key=lambda c: (np.abs(snapshot.cells[snapshot.index(c)] - here).max(), c))
-            self._making[a] = (b, self._step, "seal")
-            if self._making.get(b, (None,))[0] == a:
-                del self._making[b]  # b cannot pass before a lets it by: a goes first
+            self._start_turn(a, b)
+
+    def _start_turn(self, a: AgentID, b: AgentID) -> None:
+        """``a``, held back from its goal, makes way for ``b`` from this step on."""
+        self._making[a] = (b, self._step, "seal")
+        if self._making.get(b, (None,))[0] == a:
+            del self._making[b]  # b cannot pass before a lets it by: a goes first
 
     def _start_unblocking(self, snapshot: Any, active: list[AgentID]) -> None:
         """``unblock``: the beads in the way of a stalled bead's static path make way."""
