@@ -173,10 +173,18 @@ def main() -> None:
     parser.add_argument("--beads", type=int, default=25)
     parser.add_argument("--episodes", type=int, default=120)
     parser.add_argument("--seed0", type=int, default=20_000)
-    parser.add_argument("--options", type=json.loads, default={}, metavar="JSON",
-                        help="policy options over GUIDED's (SAMPLED's with --sampled)")
-    parser.add_argument("--sampled", action="store_true",
-                        help='make_policy("ihvin-gat-sampled") instead of the guided decoding')
+    parser.add_argument(
+        "--options",
+        type=json.loads,
+        default={},
+        metavar="JSON",
+        help="policy options over GUIDED's (SAMPLED's with --sampled)",
+    )
+    parser.add_argument(
+        "--sampled",
+        action="store_true",
+        help='make_policy("ihvin-gat-sampled") instead of the guided decoding',
+    )
     parser.add_argument("--backend", choices=("kinematic", "physics"), default="kinematic")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--cache", type=Path, default=Path("runs/validation"))

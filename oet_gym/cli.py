@@ -495,6 +495,7 @@ def _train(args: argparse.Namespace) -> int:
             rollout_safe_draws=args.rollout_safe_draws,
             rollout_detour_after=args.rollout_detour_after,
             rollout_yield_arrivals=args.rollout_yield_arrivals,
+            rollout_detour_routes=args.rollout_detour_routes,
             progress=not args.quiet,
         )
     except TrainError as exc:
@@ -691,6 +692,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         metavar="CELLS",
         help="with --rollout-make-way: an arrival that would make another bead's static "
         "path CELLS longer waits and makes way for it (default 0: no)",
+    )
+    tr.add_argument(
+        "--rollout-detour-routes",
+        action="store_true",
+        help="with --rollout-detour-after: a stuck bead's detours only along a shortest way "
+        "round the standing beads",
     )
     tr.add_argument(
         "--mask-logits",

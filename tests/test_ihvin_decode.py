@@ -526,7 +526,7 @@ def test_the_sampled_checkpoint_ships_with_its_card_and_replays_a_seed():
     assert sampled.make_way == SAMPLED["make_way"] > 0 and sampled.workspace_paths
     assert sampled.let_pass and sampled.unblock == SAMPLED["unblock"] > 0
     assert sampled.safe_draws and sampled.detour_after == SAMPLED["detour_after"] > 0
-    assert sampled.yield_arrivals == SAMPLED["yield_arrivals"] > 0
+    assert sampled.yield_arrivals == SAMPLED["yield_arrivals"] > 0 and sampled.detour_routes
     assert make_policy("ihvin-gat-sampled", min_prob=0.0).min_prob == 0.0
 
 
@@ -1082,6 +1082,38 @@ def test_detour_after_takes_the_shortest_move_or_waits_until_stuck():
     rows[0, up], rows[0, 0], rows[0, right] = 9.0, 6.0, 3.0
     moves = _first_moves(_in_the_way(), rows, 5, detour_after=3)
     assert moves[:3] == [(8, 2)] * 3 and moves[3] == (7, 2)
+
+
+def test_route_moves_lead_round_the_standing_beads_or_say_none():
+    from oet_agents.ihvin.decode import route_moves
+
+    def routes(env):
+        _, infos = env.reset(seed=0)
+        snap = next(iter(infos.values()))["snapshot"]
+        out = route_moves(snap, snap.agent_ids[0], free_cells(snap))
+        return None if out is None else {Action(k).name for k in np.flatnonzero(out)}
+
+    # b stands on a's row: round it, above or below; further off, straight on is shortest too
+    assert routes(_in_the_way()) == {"STOP", "UP_RIGHT", "DOWN_RIGHT"}
+    assert routes(_in_the_way(gap_extra=3)) == {"STOP", "RIGHT", "UP_RIGHT", "DOWN_RIGHT"}
+    walled = oet_gym.parallel_env(**dict(
+        SMALL, bead_counts=(2, 0, 0), goal_assignment="off",
+        starts_um=(_um((8, 2)), _um((8, 12))), goals_um=(_um((8, 13)), _um((2, 12))),
+    ))  # fmt: skip
+    assert routes(walled) is None  # b stands within r_s of a's goal
+
+
+def test_detour_routes_leave_a_stuck_bead_only_the_way_round():
+    up, right, up_right = int(Action.UP), int(Action.RIGHT), int(Action.UP_RIGHT)
+    rows = np.full((2, 9), -9.0)
+    rows[1, 0] = 9.0  # b stays
+    rows[0, up], rows[0, up_right], rows[0, 0], rows[0, right] = 9.0, 7.0, 6.0, 3.0
+    # stuck after 3 steps: the model's own detour (up), or with the routes the way round
+    assert _first_moves(_in_the_way(), rows, 4, detour_after=3)[3] == (7, 2)
+    moves = _first_moves(_in_the_way(), rows, 4, detour_after=3, detour_routes=True)
+    assert moves[:3] == [(8, 2)] * 3 and moves[3] == (7, 3)
+    with pytest.raises(ValueError, match="detour_routes needs detour_after"):
+        IHVINGATPolicy(_fixed_logits_model(rows), detour_routes=True)
 
 
 def test_safe_draws_keep_two_beads_heading_for_each_other_apart():

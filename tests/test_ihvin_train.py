@@ -194,7 +194,7 @@ def test_cli_train(data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str
     args += ["--rollout-decode", "sample", "--rollout-min-prob", "0.05", "--rollout-hold-sealing"]
     args += ["--rollout-make-way", "12", "--rollout-workspace-paths", "--rollout-let-pass"]
     args += ["--rollout-unblock", "30", "--rollout-safe-draws", "--rollout-detour-after", "6"]
-    args += ["--rollout-yield-arrivals", "4"]
+    args += ["--rollout-yield-arrivals", "4", "--rollout-detour-routes"]
     assert main(args) == 0
     assert "best epoch 1" in capsys.readouterr().out
     saved = torch.load(out / "last.pt", weights_only=False)["config"]
@@ -204,7 +204,7 @@ def test_cli_train(data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert saved["rollout_make_way"] == 12 and saved["rollout_workspace_paths"] is True
     assert saved["rollout_let_pass"] is True and saved["rollout_unblock"] == 30
     assert saved["rollout_safe_draws"] is True and saved["rollout_detour_after"] == 6
-    assert saved["rollout_yield_arrivals"] == 4
+    assert saved["rollout_yield_arrivals"] == 4 and saved["rollout_detour_routes"] is True
     assert main([*args[:6], "2", *args[7:], "--resume"]) == 0
     assert IHVINGATPolicy.load(out / "best.pt").model.config.grid_shape == (16, 16)
     # --init-buffer (repeatable) reaches the config
@@ -521,6 +521,8 @@ def test_sampled_dagger_rollouts_are_seeded_and_leave_the_greedy_path(
         TrainConfig(data=str(data), out="x", rollout_yield_arrivals=-1)
     with pytest.raises(TrainError, match="rollout_yield_arrivals 4 needs rollout_make_way"):
         TrainConfig(data=str(data), out="x", rollout_yield_arrivals=4, **held)
+    with pytest.raises(TrainError, match="rollout_detour_routes needs rollout_detour_after"):
+        TrainConfig(data=str(data), out="x", rollout_detour_routes=True)
     with pytest.raises(TrainError, match="rollout_workspace_paths needs a model with path"):
         train(_config(data, tmp_path / "wp", rollout_workspace_paths=True))
 

@@ -891,6 +891,50 @@ def shortest_moves(
     return out
 
 
+def route_moves(
+    snapshot: TaskSnapshot,
+    agent: AgentID,
+    free: np.ndarray,
+    margin_um: float = 1.0,
+) -> np.ndarray | None:
+    """``(9,)``: the moves along a shortest path to ``agent``'s goal around the others.
+
+    The path keeps r_s + ``margin_um`` (:func:`~oet_agents.shield.pair_limits`) from the
+    cell of every other active bead, as they stand, besides the static obstacles and the
+    arrived beads of ``free``; STOP is always in. None where no such path reaches the goal
+    (the beads as they stand wall it off).
+    """
+    from scipy.sparse.csgraph import dijkstra
+
+    from oet_agents.mapf.lowlevel import GridGraph
+    from oet_agents.shield import pair_limits
+
+    i = snapshot.index(agent)
+    h, w = snapshot.grid_shape
+    others = np.flatnonzero(snapshot.status == ACTIVE)
+    others = others[others != i]
+    mask = free[int(snapshot.agent_types[i])].reshape(-1).copy()
+    if others.size:
+        reach2 = (pair_limits(snapshot, margin_um)[i, others] / snapshot.cell_um) ** 2
+        rr, cc = np.divmod(np.arange(h * w), w)
+        gap = np.stack([rr, cc], axis=1)[:, None, :] - snapshot.cells[others][None, :, :]
+        mask &= ((gap**2).sum(axis=2) >= reach2[None, :]).all(axis=1)
+    here = int(snapshot.cells[i, 0]) * w + int(snapshot.cells[i, 1])
+    goal = int(snapshot.goals[i, 0]) * w + int(snapshot.goals[i, 1])
+    mask[here] = True  # where it stands, even if inside another's r_s
+    if not mask[goal]:
+        return None
+    graph = GridGraph(mask.reshape(h, w), 8, float(np.sqrt(2.0)))
+    dist = dijkstra(graph._reverse, directed=True, indices=goal)
+    if not np.isfinite(dist[here]):
+        return None
+    v = graph.nbr[here]
+    ahead = np.where(v >= 0, dist[np.maximum(v, 0)], np.inf) + graph.move_costs(0.0)
+    out = (v >= 0) & (ahead <= dist[here] + 1e-9)
+    out[0] = True
+    return out
+
+
 def progress_blocked(
     snapshot: TaskSnapshot,
     agents: Sequence[AgentID],

@@ -75,13 +75,16 @@ GUIDED: dict[str, float | bool | int] = {
 #: a bead leaves its shortest static paths only when stuck for 8 steps (``detour_after``;
 #: docs/ihvin_gat.md, *Waiting instead of detouring*); an arrival that would make another
 #: bead's static path 4 cells longer or more waits and makes way for it (``yield_arrivals``;
-#: docs/ihvin_gat.md, *Arrivals that wait for the bead they would lengthen*).
+#: docs/ihvin_gat.md, *Arrivals that wait for the bead they would lengthen*); and a stuck
+#: bead's detours keep to a shortest way round the standing beads (``detour_routes``;
+#: docs/ihvin_gat.md, *Detours along a way round*).
 SAMPLED: dict[str, str | float | bool | int] = {"decode": "sample", "min_prob": 0.05,
                                                 "hold_sealing": True, "make_way": 20,
                                                 "let_pass": True, "unblock": 20,
                                                 "workspace_paths": True, "safe_draws": True,
                                                 "detour_after": 8,
-                                                "yield_arrivals": 4}  # fmt: skip
+                                                "yield_arrivals": 4,
+                                                "detour_routes": True}  # fmt: skip
 
 #: File name (in ``oet_agents/checkpoints/``) of the checkpoint that ships with the package:
 #: trained on the expert's actions, for the argmax, safe and guided decodings and the shield.
@@ -149,6 +152,7 @@ class IHVINGATPolicy:
         safe_draws: bool = False,
         detour_after: int = 0,
         yield_arrivals: int = 0,
+        detour_routes: bool = False,
     ) -> None:
         """Wrap ``model`` (put in eval mode; it is not copied).
 
@@ -274,6 +278,10 @@ class IHVINGATPolicy:
             yield_arrivals: With ``make_way``: a bead whose arrival would make another
                 active bead's static path this many cells longer or more stays and makes
                 way for it instead, once per goal (:meth:`_yield_arrivals`). 0: off.
+            detour_routes: With ``detour_after``: a stuck bead's detours only along a
+                shortest way round the other active beads as they stand
+                (:func:`~oet_agents.ihvin.decode.route_moves`), where there is one; STOP
+                and its shortest static moves stay. False: the model's other moves.
 
         Raises:
             ValueError: for an unknown ``decode`` or ``order``, a negative margin, noise,
@@ -324,12 +332,7 @@ class IHVINGATPolicy:
             raise ValueError("IHVINGATPolicy: path_prior needs decode='safe' (the argmax "
                              f"decoding is the model's own), got decode={decode!r}")  # fmt: skip
         _check_rules(decode, hold_sealing, make_way, let_pass, unblock, yield_arrivals)
-        if safe_draws and decode != "sample":
-            raise ValueError(f"IHVINGATPolicy: safe_draws needs decode='sample', got "
-                             f"decode={decode!r}")  # fmt: skip
-        if detour_after and decode == "safe":
-            raise ValueError("IHVINGATPolicy: detour_after is for decode='argmax' or "
-                             "'sample' (the safe decoding has path_prior)")  # fmt: skip
+        _check_draw_rules(decode, safe_draws, detour_after, detour_routes)
         if workspace_paths and not getattr(getattr(model, "config", None), "path_features", False):
             raise ValueError("IHVINGATPolicy: workspace_paths needs a model with path features "
                              "(IHVINGATConfig.path_features)")  # fmt: skip
@@ -358,6 +361,7 @@ class IHVINGATPolicy:
         self.safe_draws = bool(safe_draws)
         self.detour_after = int(detour_after)
         self.yield_arrivals = int(yield_arrivals)
+        self.detour_routes = bool(detour_routes)
         self.reset()
 
     @classmethod
@@ -699,10 +703,17 @@ class IHVINGATPolicy:
 
         The allowed moves off every shortest static path, except for a bead that has gone
         ``detour_after`` steps without progress and has none of its shortest moves open
-        with the others standing. (Well under a millisecond at 25 beads: on the path
-        prior's thread it waited for the GIL behind the model's Python and was slower.)
+        with the others standing; with ``detour_routes``, such a bead keeps off its other
+        moves too but for those along a shortest way round the standing beads, where one
+        exists. (Well under a millisecond at 25 beads: on the path prior's thread it
+        waited for the GIL behind the model's Python and was slower.)
         """
-        from oet_agents.ihvin.decode import free_cells, progress_blocked, shortest_moves
+        from oet_agents.ihvin.decode import (
+            free_cells,
+            progress_blocked,
+            route_moves,
+            shortest_moves,
+        )
 
         free = free_cells(snapshot, self._free)
         shortest = shortest_moves(snapshot, active, free, self._graphs)
@@ -713,7 +724,13 @@ class IHVINGATPolicy:
             blocked = progress_blocked(
                 snapshot, [active[k] for k in rows], shortest[rows], free, self.margin_um
             )
-            detour[rows[blocked]] = False
+            for k in rows[blocked].tolist():
+                route = (
+                    route_moves(snapshot, active[k], free, self.margin_um)
+                    if self.detour_routes
+                    else None
+                )
+                detour[k] = False if route is None else detour[k] & ~route
         return detour
 
     def _draw(
@@ -852,6 +869,21 @@ def _check_rules(
     if yield_arrivals and not make_way:
         raise ValueError("IHVINGATPolicy: yield_arrivals needs make_way (it is what the "
                          "bead that waits does)")  # fmt: skip
+
+
+def _check_draw_rules(
+    decode: str, safe_draws: bool, detour_after: int, detour_routes: bool
+) -> None:
+    """``safe_draws``, ``detour_after`` and ``detour_routes`` with what each needs."""
+    if safe_draws and decode != "sample":
+        raise ValueError(f"IHVINGATPolicy: safe_draws needs decode='sample', got "
+                         f"decode={decode!r}")  # fmt: skip
+    if detour_routes and not detour_after:
+        raise ValueError("IHVINGATPolicy: detour_routes needs detour_after (it narrows "
+                         "the detours that rule lets a stuck bead take)")  # fmt: skip
+    if detour_after and decode == "safe":
+        raise ValueError("IHVINGATPolicy: detour_after is for decode='argmax' or "
+                         "'sample' (the safe decoding has path_prior)")  # fmt: skip
 
 
 def _check_sampling(decode: str, temperature: float, min_prob: float) -> None:

@@ -170,6 +170,9 @@ class TrainConfig:
         rollout_yield_arrivals: With ``rollout_make_way``: an arrival that would make
             another bead's static path this many cells longer waits and makes way for it
             (``IHVINGATPolicy(yield_arrivals=...)``; 0: no).
+        rollout_detour_routes: With ``rollout_detour_after``: a stuck bead's detours only
+            along a shortest way round the standing beads
+            (``IHVINGATPolicy(detour_routes=True)``).
         progress: Show tqdm progress bars.
     """
 
@@ -208,6 +211,7 @@ class TrainConfig:
     rollout_safe_draws: bool = False
     rollout_detour_after: int = 0
     rollout_yield_arrivals: int = 0
+    rollout_detour_routes: bool = False
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -257,6 +261,8 @@ class TrainConfig:
         if self.rollout_safe_draws and self.rollout_decode != "sample":
             raise TrainError(f"rollout_safe_draws needs rollout_decode 'sample', got "
                              f"{self.rollout_decode!r}")  # fmt: skip
+        if self.rollout_detour_routes and not self.rollout_detour_after:
+            raise TrainError("rollout_detour_routes needs rollout_detour_after")
         for name in ("rollout_let_pass", "rollout_unblock", "rollout_yield_arrivals"):
             if getattr(self, name) and not self.rollout_make_way:
                 raise TrainError(f"{name} {getattr(self, name)!r} needs rollout_make_way")
@@ -274,6 +280,7 @@ class TrainConfig:
             "safe_draws": self.rollout_safe_draws,
             "detour_after": self.rollout_detour_after,
             "yield_arrivals": self.rollout_yield_arrivals,
+            "detour_routes": self.rollout_detour_routes,
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -686,7 +693,7 @@ def _case(spec: Any, seq: np.random.SeedSequence) -> tuple[dict[str, Any], int]:
 
 #: The rule options a rollout policy takes (:meth:`TrainConfig.rollout_options`'s).
 ROLLOUT_RULES = ("hold_sealing", "make_way", "workspace_paths", "let_pass", "unblock",
-                 "safe_draws", "detour_after", "yield_arrivals")  # fmt: skip
+                 "safe_draws", "detour_after", "yield_arrivals", "detour_routes")  # fmt: skip
 
 
 def _rollout_policy(
@@ -710,7 +717,8 @@ def validation_success(model: IHVINGAT, spec: Any, n_cases: int, decode: str = "
 
     ``decode``: ``"argmax"`` (greedy) or ``"sample"`` (seeded by each case); ``min_prob``
     and ``rules`` (``hold_sealing``, ``make_way``, ``workspace_paths``, ``let_pass``,
-    ``unblock``, ``safe_draws``, ``detour_after``): :class:`IHVINGATPolicy`'s.
+    ``unblock``, ``safe_draws``, ``detour_after``, ``yield_arrivals``, ``detour_routes``):
+    :class:`IHVINGATPolicy`'s.
     """
     import oet_gym
     from oet_agents import run_episode
