@@ -1103,6 +1103,52 @@ def test_route_moves_lead_round_the_standing_beads_or_say_none():
     assert routes(walled) is None  # b stands within r_s of a's goal
 
 
+def _route_reference(snap, agent, free):
+    """route_moves written out: a new move graph on the cells r_s + 1 µm off the others."""
+    from scipy.sparse.csgraph import dijkstra
+
+    from oet_agents.mapf.lowlevel import GridGraph
+    from oet_agents.shield import pair_limits
+
+    i, (h, w) = snap.index(agent), snap.grid_shape
+    others = [j for j in range(snap.n_agents) if j != i and snap.status[j] == 0]
+    mask = free[int(snap.agent_types[i])].copy()
+    rr, cc = np.indices((h, w))
+    for j in others:
+        reach = pair_limits(snap, 1.0)[i, j] / snap.cell_um
+        mask &= (rr - snap.cells[j, 0]) ** 2 + (cc - snap.cells[j, 1]) ** 2 >= reach**2
+    here, goal = (int(r) * w + int(c) for r, c in (snap.cells[i], snap.goals[i]))
+    mask.reshape(-1)[here] = True
+    if not mask.reshape(-1)[goal]:
+        return None
+    graph = GridGraph(mask, 8, float(np.sqrt(2.0)))
+    dist = dijkstra(graph._reverse, directed=True, indices=goal)
+    if not np.isfinite(dist[here]):
+        return None
+    v = graph.nbr[here]
+    ahead = np.where(v >= 0, dist[np.maximum(v, 0)], np.inf) + graph.move_costs(0.0)
+    return ((v >= 0) & (ahead <= dist[here] + 1e-9)) | (np.arange(9) == 0)
+
+
+def test_route_moves_match_a_search_on_a_new_graph_on_real_states():
+    from oet_agents.ihvin.decode import route_moves
+
+    graphs, seen = {}, []
+
+    def decide(observations, snap):
+        free = free_cells(snap)
+        for a in observations:
+            got, want = route_moves(snap, a, free, 1.0, graphs), _route_reference(snap, a, free)
+            assert (got is None) == (want is None)
+            if got is not None:
+                np.testing.assert_array_equal(got, want)
+            seen.append(got is None)
+        return {a: 0 for a in observations}
+
+    _walk_real_states(decide, episodes=2, steps=1)
+    assert any(seen) and not all(seen)  # both kinds of answer were checked
+
+
 def test_detour_routes_leave_a_stuck_bead_only_the_way_round():
     up, right, up_right = int(Action.UP), int(Action.RIGHT), int(Action.UP_RIGHT)
     rows = np.full((2, 9), -9.0)

@@ -896,41 +896,55 @@ def route_moves(
     agent: AgentID,
     free: np.ndarray,
     margin_um: float = 1.0,
+    graphs: dict | None = None,
 ) -> np.ndarray | None:
     """``(9,)``: the moves along a shortest path to ``agent``'s goal around the others.
 
     The path keeps r_s + ``margin_um`` (:func:`~oet_agents.shield.pair_limits`) from the
     cell of every other active bead, as they stand, besides the static obstacles and the
     arrived beads of ``free``; STOP is always in. None where no such path reaches the goal
-    (the beads as they stand wall it off).
+    (the beads as they stand wall it off). ``graphs`` as in :func:`path_prior`: the
+    static move graph is reused, without the moves into the cells the others block.
     """
+    from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import dijkstra
 
-    from oet_agents.mapf.lowlevel import GridGraph
     from oet_agents.shield import pair_limits
 
     i = snapshot.index(agent)
     h, w = snapshot.grid_shape
+    graph, _ = _graph(graphs if graphs is not None else {}, free, int(snapshot.agent_types[i]))
+    mask = free[int(snapshot.agent_types[i])].copy()
     others = np.flatnonzero(snapshot.status == ACTIVE)
     others = others[others != i]
-    mask = free[int(snapshot.agent_types[i])].reshape(-1).copy()
     if others.size:
-        reach2 = (pair_limits(snapshot, margin_um)[i, others] / snapshot.cell_um) ** 2
-        rr, cc = np.divmod(np.arange(h * w), w)
-        gap = np.stack([rr, cc], axis=1)[:, None, :] - snapshot.cells[others][None, :, :]
-        mask &= ((gap**2).sum(axis=2) >= reach2[None, :]).all(axis=1)
+        reach = pair_limits(snapshot, margin_um)[i, others] / snapshot.cell_um
+        k = int(np.ceil(reach.max()))
+        dr, dc = (x.reshape(-1) for x in np.mgrid[-k : k + 1, -k : k + 1])
+        near = dr[None, :] ** 2 + dc[None, :] ** 2 < (reach**2)[:, None]  # (others, offsets)
+        rows = snapshot.cells[others, 0][:, None] + dr[None, :]
+        cols = snapshot.cells[others, 1][:, None] + dc[None, :]
+        near &= (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+        mask[rows[near], cols[near]] = False
+    mask = mask.reshape(-1)
     here = int(snapshot.cells[i, 0]) * w + int(snapshot.cells[i, 1])
     goal = int(snapshot.goals[i, 0]) * w + int(snapshot.goals[i, 1])
     mask[here] = True  # where it stands, even if inside another's r_s
     if not mask[goal]:
         return None
-    graph = GridGraph(mask.reshape(h, w), 8, float(np.sqrt(2.0)))
-    dist = dijkstra(graph._reverse, directed=True, indices=goal)
+    # the static graph's reversed moves (row: the cell moved into) into open cells only
+    rev = graph._reverse
+    counts = np.diff(rev.indptr)
+    kept = np.repeat(mask, counts)
+    indptr = np.concatenate([[0], np.cumsum(np.where(mask, counts, 0))])
+    sub = csr_matrix((rev.data[kept], rev.indices[kept], indptr), shape=rev.shape)
+    dist = dijkstra(sub, directed=True, indices=goal)
     if not np.isfinite(dist[here]):
         return None
     v = graph.nbr[here]
-    ahead = np.where(v >= 0, dist[np.maximum(v, 0)], np.inf) + graph.move_costs(0.0)
-    out = (v >= 0) & (ahead <= dist[here] + 1e-9)
+    ok = (v >= 0) & mask[np.maximum(v, 0)]
+    ahead = np.where(ok, dist[np.maximum(v, 0)], np.inf) + graph.move_costs(0.0)
+    out = ok & (ahead <= dist[here] + 1e-9)
     out[0] = True
     return out
 

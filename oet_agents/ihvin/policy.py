@@ -726,7 +726,7 @@ class IHVINGATPolicy:
             )
             for k in rows[blocked].tolist():
                 route = (
-                    route_moves(snapshot, active[k], free, self.margin_um)
+                    route_moves(snapshot, active[k], free, self.margin_um, self._graphs)
                     if self.detour_routes
                     else None
                 )
