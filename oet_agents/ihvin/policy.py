@@ -724,12 +724,11 @@ class IHVINGATPolicy:
             blocked = progress_blocked(
                 snapshot, [active[k] for k in rows], shortest[rows], free, self.margin_um
             )
+            if not self.detour_routes:
+                detour[rows[blocked]] = False
+                return detour
             for k in rows[blocked].tolist():
-                route = (
-                    route_moves(snapshot, active[k], free, self.margin_um, self._graphs)
-                    if self.detour_routes
-                    else None
-                )
+                route = route_moves(snapshot, active[k], free, self.margin_um, self._graphs)
                 detour[k] = False if route is None else detour[k] & ~route
         return detour
 
