@@ -14,11 +14,14 @@ the Algorithm 1 shield (unsafe actions replaced by the expert's; the share of re
 actions is printed). A fifth row, "sampled", is the raw policy made stochastic (every bead
 draws its move from its masked softmax, ``decode="sample"``) with the second shipped
 checkpoint (``--sampled-model``, default ``make_policy("ihvin-gat-sampled")``'s: trained
-with the joint-conflict loss for that decoding). Each mode is a row of :data:`MODES`.
+with the joint-conflict loss for that decoding). A sixth, "sampled-shield", is that sampled
+policy behind the shield (its beads stalled for 10 steps handed to the expert, as in the
+"shield" row; the beads handed over per episode are printed). Each mode is a row of
+:data:`MODES`.
 
     python benchmarks/table2.py [--model PATH] [--episodes 20] [--beads 13,15,...,25]
         [--backend physics] [--workers 2] [--no-raw] [--no-safe] [--no-guided] [--no-shield]
-        [--no-sampled] [--sampled-model PATH]
+        [--no-sampled] [--no-sampled-shield] [--sampled-model PATH]
         [--guided-options JSON] [--sampled-options JSON]
         [--json out.json] [--plot docs/img/table2.png] [--models LABEL=PATH ...]
 
@@ -66,6 +69,12 @@ def _quartiles(q: Any) -> str:
     return "–" if q is None else "/".join(f"{100 * v:.1f}" for v in q)
 
 
+def _handed(row: dict) -> str:
+    """Beads the shield handed to the expert, per episode, or a dash (no shield)."""
+    h = row.get("handed_over_per_episode")
+    return "–" if h is None else f"{h:.1f}"
+
+
 def _pct(x: float | None) -> str:
     return "–" if x is None or np.isnan(x) else f"{100 * x:.1f}"
 
@@ -77,6 +86,7 @@ MODES: dict[str, dict[str, Any]] = {
     "guided": {"decode": "safe", **GUIDED},
     "shield": {"decode": "argmax", "shield": True},
     "sampled": dict(SAMPLED),
+    "sampled-shield": {**SAMPLED, "shield": True},
 }
 
 
@@ -94,11 +104,12 @@ def run_row(label: str, path: str, n: int, mode: str, args: argparse.Namespace) 
     )
     wall = time.perf_counter() - t0
     s = result.summary
-    replaced = total = 0.0
+    replaced = total = handed = 0.0
     for r in result.records:
         if r.policy_stats:
             replaced += r.policy_stats["actions_replaced"]
             total += r.policy_stats["actions_total"]
+            handed += r.policy_stats.get("beads_handed_over", 0.0)
     return {
         "model": label,
         "beads": n,
@@ -110,6 +121,7 @@ def run_row(label: str, path: str, n: int, mode: str, args: argparse.Namespace) 
         "episodes": len(seeds),
         **metric_row(result),
         "shield_rate": replaced / total if total else None,
+        "handed_over_per_episode": handed / len(seeds) if shield else None,
         "decision_median_ms": s.decision_time_median_ms,
         "decision_p95_ms": s.decision_time_p95_ms,
         "wall_s": wall,
@@ -276,7 +288,8 @@ def plot(rows: list[dict], path: Path) -> None:
                                      "safe" if r.get("decode") == "safe" else "raw"))  # fmt: skip
 
     names = {"raw": "", "safe": " safe decoding", "guided": " guided decoding",
-             "shield": " + shield", "sampled": " sampled (conflict-trained)"}  # fmt: skip
+             "shield": " + shield", "sampled": " sampled (conflict-trained)",
+             "sampled-shield": " sampled + shield"}  # fmt: skip
     keys = sorted({(r["model"], mode_of(r)) for r in rows})
     for metric, ax, scale in zip(("AR", "SR", "PI"), axes, (100, 100, 100), strict=True):
         beads = sorted(PAPER)
@@ -315,6 +328,8 @@ def main() -> None:
     )
     parser.add_argument("--no-shield", action="store_true", help="skip the shielded rows")
     parser.add_argument("--no-sampled", action="store_true", help="skip the sampled rows")
+    parser.add_argument("--no-sampled-shield", action="store_true",
+                        help="skip the sampled rows behind the shield")  # fmt: skip
     parser.add_argument("--sampled-model", default=None,
                         help="checkpoint of the sampled rows (default: the shipped "
                         "conflict-trained one, ihvin-gat-18-sampled.pt)")  # fmt: skip
@@ -337,6 +352,7 @@ def main() -> None:
         if not isinstance(extra, dict):
             parser.error(f"--{mode}-options must be a JSON object, got {extra!r}")
         MODES[mode] = {**MODES[mode], **extra}
+    MODES["sampled-shield"] = {**MODES["sampled"], "shield": True}
     path = args.model or str(shipped_checkpoint())
     beads = [int(b) for b in args.beads.split(",") if b]
     m = machine_info()
@@ -346,20 +362,22 @@ def main() -> None:
         f"{args.seed0 + args.episodes - 1}, expert {args.expert}, workers {args.workers}, "
         f"guided options {MODES['guided']}"
     )
-    sampled = None if args.no_sampled else (
+    sampled = None if args.no_sampled and args.no_sampled_shield else (
         args.sampled_model or str(shipped_checkpoint(SHIPPED_SAMPLED)))  # fmt: skip
     if sampled is not None:
         print(f"sampled rows: model {sampled}, options {MODES['sampled']}")
     print(
-        f"{'model':22s} {'beads':>5s} {'mode':>6s} {'AR %':>6s} {'SR %':>6s} {'PI %':>6s} "
-        f"{'esc.':>4s} {'coll.':>5s} {'expert SR':>9s} {'repl. %':>7s} {'dec. ms':>7s} "
-        f"{'paper AR/SR/PI':>16s} {'wall s':>7s} {'PI quartiles %':>16s}"
+        f"{'model':22s} {'beads':>5s} {'mode':>14s} {'AR %':>6s} {'SR %':>6s} {'PI %':>6s} "
+        f"{'esc.':>4s} {'coll.':>5s} {'expert SR':>9s} {'repl. %':>7s} {'handed':>6s} "
+        f"{'dec. ms':>7s} {'paper AR/SR/PI':>16s} {'wall s':>7s} {'PI quartiles %':>16s}"
     )
     skip = {"raw": args.no_raw, "safe": args.no_safe, "guided": args.no_guided,
-            "shield": args.no_shield, "sampled": args.no_sampled}  # fmt: skip
+            "shield": args.no_shield, "sampled": args.no_sampled,
+            "sampled-shield": args.no_sampled_shield}  # fmt: skip
     cells = []
     for n in beads:
-        cells += [("ihvin-gat", sampled if mode == "sampled" and sampled else path, n, mode)
+        cells += [("ihvin-gat", sampled if mode.startswith("sampled") and sampled else path,
+                   n, mode)
                   for mode in MODES if not skip[mode]]  # fmt: skip
         for spec in args.models:
             label, _, p = spec.partition("=")
@@ -372,10 +390,10 @@ def main() -> None:
         rate = row["shield_rate"]
         replaced = _pct(rate) if mode not in ("raw", "sampled") else "–"
         print(
-            f"{label:22s} {n:5d} {mode:>6s} {_pct(row['AR']):>6s} "
+            f"{label:22s} {n:5d} {mode:>14s} {_pct(row['AR']):>6s} "
             f"{_pct(row['SR']):>6s} {_pct(row['PI']):>6s} {row['escapes']:4d} "
             f"{row['collisions']:5d} {_pct(row['expert_SR']):>9s} "
-            f"{replaced:>7s} {row['decision_median_ms']:7.1f} "
+            f"{replaced:>7s} {_handed(row):>6s} {row['decision_median_ms']:7.1f} "
             f"{paper:>16s} {row['wall_s']:7.0f} {_quartiles(row['PI_quartiles']):>16s}",
             flush=True,
         )
