@@ -96,7 +96,7 @@ _RL_NAMES = ("ppo", "maskable-ppo", "dqn")
 #: The shipped IHVIN-GAT models: raw (argmax), with the safe decoding (alone, or guided by
 #: the static shortest paths), behind the shield; the conflict-trained one sampled.
 _IHVIN_NAMES = ("ihvin-gat", "ihvin-gat-safe", "ihvin-gat-guided", "ihvin-gat-shielded",
-                "ihvin-gat-sampled")  # fmt: skip
+                "ihvin-gat-sampled", "ihvin-gat-sampled-shielded")  # fmt: skip
 
 
 def _is_rl_export(path: str) -> bool:
@@ -131,7 +131,9 @@ def make_policy(name_or_path: str, **kwargs: Any) -> Policy:
     over the whole workspace, its draws kept r_s apart, its detours kept for a bead
     that is stuck and its arrivals in another bead's way held until that bead has passed
     (:data:`oet_agents.ihvin.policy.SAMPLED`): the raw policy with the fewest losses and
-    the shortest paths.
+    the shortest paths. ``"ihvin-gat-sampled-shielded"`` is that policy behind the
+    Algorithm 1 shield (``shield=True``: unsafe moves repaired by the expert, beads stalled
+    for ``patience`` steps handed to it).
 
     Raises:
         ValueError: for an unknown name (the message lists the known ones), or a checkpoint
@@ -164,10 +166,12 @@ def make_policy(name_or_path: str, **kwargs: Any) -> Policy:
             from oet_agents.ihvin.policy import GUIDED
 
             kwargs = {"decode": "safe", **GUIDED, **kwargs}
-        elif name_or_path == "ihvin-gat-sampled":
+        elif name_or_path.startswith("ihvin-gat-sampled"):
             from oet_agents.ihvin.policy import SAMPLED, SHIPPED_SAMPLED, shipped_checkpoint
 
             kwargs = {**SAMPLED, "path": shipped_checkpoint(SHIPPED_SAMPLED), **kwargs}
+            if name_or_path == "ihvin-gat-sampled-shielded":
+                kwargs = {"shield": True, **kwargs}
         return make_ihvin_gat(**kwargs)  # type: ignore[no-any-return]
     try:
         factory = _REGISTRY[name_or_path]

@@ -528,6 +528,14 @@ def test_the_sampled_checkpoint_ships_with_its_card_and_replays_a_seed():
     assert sampled.safe_draws and sampled.detour_after == SAMPLED["detour_after"] > 0
     assert sampled.yield_arrivals == SAMPLED["yield_arrivals"] > 0 and sampled.detour_routes
     assert make_policy("ihvin-gat-sampled", min_prob=0.0).min_prob == 0.0
+    from oet_agents.shield import ShieldedPolicy
+
+    shielded = make_policy("ihvin-gat-sampled-shielded", patience=7)
+    assert isinstance(shielded, ShieldedPolicy) and shielded.patience == 7
+    inner = shielded.policy
+    assert inner.decode == "sample" and inner.detour_routes and inner.model.config == expect
+    run = run_episode(env, shielded, seed=5)
+    assert run.escapes == run.collisions == 0 and shielded.stats()["actions_total"] > 0
 
 
 def _wall_with_a_gap(bead_counts, starts_goals):
