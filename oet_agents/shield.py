@@ -15,8 +15,9 @@ The repair ("update actions A_t via expert algorithm" in Algorithm 1): the actio
 beads involved in a violation are replaced by the expert's actions for those beads; if the
 mixed joint move still breaks a constraint, every bead takes the expert's action (the
 expert's joint move is conflict-free whenever it has a plan); if even that fails (the
-expert found no plan), the offending beads stop. The shield counts the steps it changed
-and the actions it replaced.
+expert found no plan in its time budget), the offending beads stop, and so does every bead
+whose move a stopped bead would then block, until the move keeps the constraints. The
+shield counts the steps it changed and the actions it replaced.
 
 Algorithm 1 loops until every bead has arrived; an env episode has a step limit, and a
 learned policy can also fail by wandering (two beads that keep giving way to each other).
@@ -467,7 +468,16 @@ class ShieldedPolicy:
             return everyone
         if margin_um > 0 and not violations(snapshot, everyone, free):
             return everyone
-        return {a: (0 if a in bad else v) for a, v in actions.items()}
+        # Stop the offending beads, then any bead whose move a stopped bead now blocks,
+        # until the move keeps the constraints (a bead that stands breaks none that the
+        # state before the move did not already break).
+        stopped = set(bad)
+        while True:
+            out = {a: (0 if a in stopped else v) for a, v in actions.items()}
+            more = violations(snapshot, out, free, margin_um) - stopped
+            if not more:
+                return out
+            stopped |= more
 
 
 register_policy("shielded", ShieldedPolicy)

@@ -57,6 +57,29 @@ def test_conflicting_joint_move_is_flagged_for_both():
     assert violations(snap, {a: 3, b: 4}) == set()
 
 
+def test_the_last_repair_also_stops_a_bead_that_would_run_into_a_stopped_one():
+    from oet_agents.mapf import MAPFProblem
+    from oet_agents.shield import _free_by_type
+
+    # three ps10 beads 30 µm apart on one row: a follows b, which runs into c coming the
+    # other way; the expert has no better move (it proposes the same), so b and c stop,
+    # and then a, following b, would come 20 µm from it (r_s + margin = 21.2 µm)
+    cfg = dict(SMALL, bead_counts=(3, 0, 0),
+               starts_um=((25.0, 55.0), (55.0, 55.0), (85.0, 55.0)))  # fmt: skip
+    snap = _snapshot(oet_gym.parallel_env(**cfg), 0)
+    a, b, c = snap.agent_ids
+    move = {a: 4, b: 4, c: 3}  # right, right, left
+    assert violations(snap, move, margin_um=1.0) == {b, c}
+    free = _free_by_type(snap, MAPFProblem)
+    out = ShieldedPolicy._repair(snap, move, free, lambda: dict(move), margin_um=1.0)
+    assert out == {a: 0, b: 0, c: 0}
+    assert violations(snap, out, free, 1.0) == set()
+    # where stopping the offenders is enough, the others keep their moves
+    move = {a: 3, b: 4, c: 3}  # a leaves to the left
+    out = ShieldedPolicy._repair(snap, move, free, lambda: dict(move), margin_um=1.0)
+    assert out == {a: 3, b: 0, c: 0}
+
+
 @pytest.mark.parametrize("inner", ["random", "greedy"])
 def test_shield_prevents_every_failure(inner):
     for seed in range(3):
