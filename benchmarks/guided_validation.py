@@ -89,6 +89,13 @@ def validate(args: argparse.Namespace, options: dict[str, Any], seeds: list[int]
           f"with a bead lost, failed {failed}, {time.perf_counter() - t0:.0f} s")  # fmt: skip
     worst = sorted(by_seed, key=by_seed.__getitem__, reverse=True)[:10]
     print("largest PI:", ", ".join(f"{s} {100 * by_seed[s]:.1f} %" for s in worst))
+    stats = [r.policy_stats for r in result.records if r.policy_stats]
+    if stats and "beads_handed_over" in stats[0]:  # behind the shield: how much it did
+        replaced = sum(s["actions_replaced"] for s in stats)
+        total = sum(s["actions_total"] for s in stats)
+        handed = np.mean([s["beads_handed_over"] for s in stats])
+        print(f"shield: {100 * replaced / total:.1f} % of the actions replaced, "
+              f"{handed:.1f} beads handed to the expert per episode")  # fmt: skip
 
 
 def _name(args: argparse.Namespace) -> str:
