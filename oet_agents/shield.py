@@ -50,7 +50,14 @@ from oet_gym.task.grid import cell_centres
 from oet_gym.task.snapshot import ACTIVE, ARRIVED, TaskSnapshot
 from oet_gym.types import AgentID
 
-__all__ = ["ShieldedPolicy", "goal_cuts_off", "pair_limits", "sealing_arrivals", "violations"]
+__all__ = [
+    "ShieldedPolicy",
+    "band_moves",
+    "goal_cuts_off",
+    "pair_limits",
+    "sealing_arrivals",
+    "violations",
+]
 
 
 def _joint_move(
@@ -109,6 +116,43 @@ def violations(
     for i, j in pairs:
         bad.update(k for k in (i, j) if active[k])
     return {snapshot.agent_ids[i] for i in bad}
+
+
+def band_moves(
+    snapshot: TaskSnapshot, actions: Mapping[AgentID, int], margin_um: float
+) -> set[AgentID]:
+    """One bead of each pair that would move side by side inside r_s + ``margin_um``.
+
+    A pair of active beads closer than r_s + ``margin_um`` before the move keeps the bare
+    r_s (:func:`pair_limits`), but on the physics backend two such beads that both step,
+    one of them diagonally, and stay that close can lose one (two 20 µm beads 31.6 µm
+    apart, r_s 31.0 µm: in 1-2 of 10 noise seeds over four diagonal steps,
+    ``docs/ihvin_gat.md``, *Behind the shield*). For each such pair one bead is returned,
+    the one whose waiting leaves the other's move farther from it (the bead behind): it
+    waits, the other moves on. Empty for ``margin_um`` 0.
+    """
+    if margin_um <= 0:
+        return set()
+    act, active, end = _joint_move(snapshot, actions)
+    moving = np.flatnonzero(active & (act != 0))
+    if moving.size < 2:
+        return set()
+    t = snapshot.agent_types
+    wide = snapshot.safe_distances[t[:, None], t[None, :]] + margin_um
+    diagonal = (ACTION_DELTAS[act] != 0).all(axis=1)
+    out: set[int] = set()
+    for x, i in enumerate(moving.tolist()):
+        for j in moving[x + 1 :].tolist():
+            if not (diagonal[i] or diagonal[j]):
+                continue
+            near = wide[i, j] / snapshot.cell_um
+            if (
+                np.hypot(*(snapshot.cells[i] - snapshot.cells[j])) < near
+                and np.hypot(*(end[i] - end[j])) < near
+            ):  # the one waits whose waiting leaves the other farther from it
+                j_moves_off = np.hypot(*(end[j] - snapshot.cells[i]))
+                out.add(i if j_moves_off >= np.hypot(*(end[i] - snapshot.cells[j])) else j)
+    return {snapshot.agent_ids[k] for k in out}
 
 
 def pair_limits(snapshot: TaskSnapshot, margin_um: float = 0.0) -> np.ndarray:
@@ -431,7 +475,7 @@ class ShieldedPolicy:
                 continue
             # Already the expert's moves: hold the arrivals back one step if that is safe.
             held = {a: (0 if a in arriving else v) for a, v in out.items()}
-            if not violations(snapshot, held, free, self.margin_um):
+            if not _unsafe(snapshot, held, free, self.margin_um):
                 out = held
             break
         changed = sum(out[a] != proposed[a] for a in proposed)
@@ -456,17 +500,21 @@ class ShieldedPolicy:
         if it keeps the bare r_s (it may follow a plan whose margin exemptions were
         decided at an earlier step).
         """
-        bad = violations(snapshot, actions, free, margin_um)
+        bad = _unsafe(snapshot, actions, free, margin_um)
         if not bad:
             return actions
         ex = expert()
         mixed = {a: (ex.get(a, 0) if a in bad else v) for a, v in actions.items()}
-        if not violations(snapshot, mixed, free, margin_um):
+        if not _unsafe(snapshot, mixed, free, margin_um):
             return mixed
         everyone = {a: ex.get(a, 0) for a in actions}
-        if not violations(snapshot, everyone, free, margin_um):
+        if not _unsafe(snapshot, everyone, free, margin_um):
             return everyone
-        if margin_um > 0 and not violations(snapshot, everyone, free):
+        if (
+            margin_um > 0
+            and not violations(snapshot, everyone, free)
+            and not band_moves(snapshot, everyone, margin_um)
+        ):
             return everyone
         # Stop the offending beads, then any bead whose move a stopped bead now blocks,
         # until the move keeps the constraints (a bead that stands breaks none that the
@@ -474,10 +522,17 @@ class ShieldedPolicy:
         stopped = set(bad)
         while True:
             out = {a: (0 if a in stopped else v) for a, v in actions.items()}
-            more = violations(snapshot, out, free, margin_um) - stopped
+            more = _unsafe(snapshot, out, free, margin_um) - stopped
             if not more:
                 return out
             stopped |= more
+
+
+def _unsafe(
+    snapshot: TaskSnapshot, actions: Mapping[AgentID, int], free: np.ndarray, margin_um: float
+) -> set[AgentID]:
+    """The shield's check: :func:`violations` and :func:`band_moves`."""
+    return violations(snapshot, actions, free, margin_um) | band_moves(snapshot, actions, margin_um)
 
 
 register_policy("shielded", ShieldedPolicy)

@@ -80,6 +80,27 @@ def test_the_last_repair_also_stops_a_bead_that_would_run_into_a_stopped_one():
     assert out == {a: 3, b: 0, c: 0}
 
 
+def test_a_pair_inside_the_margin_does_not_step_diagonally_side_by_side():
+    from oet_agents.mapf import MAPFProblem
+    from oet_agents.shield import _free_by_type, band_moves
+
+    # two 20 µm beads 31.6 µm apart (cells (5, 4) and (6, 7)): inside r_s + 1 µm = 32.0 µm,
+    # so they keep the bare r_s = 31.0 µm; both stepping down-right would keep 31.6 µm
+    cfg = dict(SMALL, bead_counts=(0, 0, 2), starts_um=(_um((5, 4)), _um((6, 7))),
+               goals_um=(_um((12, 2)), _um((2, 12))))  # fmt: skip
+    snap = _snapshot(oet_gym.parallel_env(**cfg), 0)
+    a, b = snap.agent_ids
+    both = {a: 8, b: 8}
+    assert violations(snap, both, margin_um=1.0) == set()
+    assert band_moves(snap, both, 1.0) == {a}  # a is behind: it waits, b moves off
+    assert band_moves(snap, {a: 4, b: 4}, 1.0) == set()  # straight side by side
+    assert band_moves(snap, {a: 8, b: 0}, 1.0) == set()  # one moves (r_s is violations')
+    assert band_moves(snap, both, 0.0) == set()
+    free = _free_by_type(snap, MAPFProblem)
+    out = ShieldedPolicy._repair(snap, both, free, lambda: dict(both), margin_um=1.0)
+    assert out == {a: 0, b: 8} and violations(snap, out, free, 1.0) == set()
+
+
 @pytest.mark.parametrize("inner", ["random", "greedy"])
 def test_shield_prevents_every_failure(inner):
     for seed in range(3):
