@@ -9,7 +9,10 @@ constraints, read from the snapshot alone:
 * no two traps may come closer than their safe distance r_s at any moment of the move
   (the env's own predicate, :func:`oet_gym.safe_distance.conflict_pairs` with the move's
   end points; arrived beads take part as fixed traps); between two active beads r_s is
-  widened by the expert's planning margin, by the expert's rule (:func:`violations`).
+  widened by the expert's planning margin, by the expert's rule (:func:`violations`);
+* two active beads already inside the widened r_s (they keep the bare one) may not step
+  side by side, one of them diagonally, and stay inside it: the bead behind waits
+  (:func:`band_moves`; on the physics backend such a pair of 20 µm beads can lose one).
 
 The repair ("update actions A_t via expert algorithm" in Algorithm 1): the actions of the
 beads involved in a violation are replaced by the expert's actions for those beads; if the
