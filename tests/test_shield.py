@@ -115,9 +115,23 @@ def test_shield_prevents_every_failure(inner):
 def test_shield_leaves_safe_actions_alone():
     env = oet_gym.parallel_env(**SMALL)
     policy = make_policy("shielded", policy="cbs", expert="ecbs")
-    m = run_episode(env, policy, seed=1)
+    m = run_episode(env, policy, seed=0)
     assert m.success
     assert policy.actions_replaced == 0 and policy.stats()["steps"] == m.steps
+    # seed 1: CBS keeps every constraint, but two 20 µm beads inside r_s + margin step
+    # diagonally side by side once: band_moves has one of them wait that step
+    m = run_episode(env, policy, seed=1)
+    assert m.success and policy.actions_replaced == 1
+
+
+def test_behind_the_shield_cbs_keeps_the_bead_it_loses_alone_on_physics():
+    # test_expert.py's expected failure: CBS alone loses a 20 µm bead on this seed
+    env = oet_gym.parallel_env(**dict(SMALL, backend="physics"))
+    cbs = make_policy("cbs", time_limit_s=30, fallback=False)
+    shielded = ShieldedPolicy(cbs, expert="cbs")
+    m = run_episode(env, shielded, seed=1)
+    assert m.success and m.escapes == m.collisions == 0
+    assert shielded.actions_replaced == 1  # the one band move
 
 
 def test_ihvin_gat_by_name_or_checkpoint_path(tmp_path):
