@@ -140,8 +140,7 @@ def band_moves(
     moving = np.flatnonzero(active & (act != 0))
     if moving.size < 2:
         return set()
-    t = snapshot.agent_types
-    wide = snapshot.safe_distances[t[:, None], t[None, :]] + margin_um
+    wide = pair_limits(snapshot) + margin_um  # r_s + margin for every pair
     diagonal = (ACTION_DELTAS[act] != 0).all(axis=1)
     out: set[int] = set()
     for x, i in enumerate(moving.tolist()):
