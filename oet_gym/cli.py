@@ -818,7 +818,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="the main job: the pinwheel micropattern with IHVIN-GAT, metrics and pictures",
         description="Run the default micropattern episode: the pinwheel pattern (paper "
         "Fig. 9a: 8 × 20 µm and 12 × 10 µm beads) on the physics simulator, driven by the "
-        "learned IHVIN-GAT policy shipped with the package behind the Algorithm 1 shield "
+        "learned IHVIN-GAT policy shipped with the package (its sampled, conflict-trained "
+        "checkpoint) behind the Algorithm 1 shield "
         "(the CBS expert repairs unsafe actions and takes over stalled beads); print a "
         "metrics summary and write the animation, the final frame, "
         "the trajectory plot (Fig. 8b), the distance-to-goal plot (Fig. 8c) and the metrics "
@@ -830,8 +831,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.add_argument(
         "--policy",
-        default="ihvin-gat-shielded",
-        help="policy name or .pt checkpoint (default: ihvin-gat-shielded; cbs: the expert)",
+        default="ihvin-gat-sampled-shielded",
+        help="policy name or .pt checkpoint (default: ihvin-gat-sampled-shielded; "
+        "ihvin-gat-shielded: the argmax policy behind the shield; cbs: the expert)",
     )
     demo.add_argument("--seed", type=int, default=0, help="episode seed")
     demo.add_argument("--max-steps", type=_positive_int, default=120, help="step limit")

@@ -28,7 +28,7 @@ def test_demo_writes_what_it_promises(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "pattern=pinwheel" in proc.stdout and "beads=20 (12 × ps10, 8 × ps20)" in proc.stdout
     assert "success=" in proc.stdout and "arrived=" in proc.stdout
-    assert "policy=ihvin-gat-shielded" in proc.stdout and "shield: " in proc.stdout
+    assert "policy=ihvin-gat-sampled-shielded" in proc.stdout and "shield: " in proc.stdout
     frames = iio.imread(out / "episode.gif")
     assert frames.ndim == 4 and frames.shape[-1] == 3 and frames.dtype == np.uint8
     metrics = json.loads((out / "metrics.json").read_text())
