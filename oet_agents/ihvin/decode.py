@@ -58,6 +58,7 @@ __all__ = [
     "detour_scores",
     "free_cells",
     "give_way_scores",
+    "goal_distances",
     "path_prior",
     "safe_decode",
     "static_path",
@@ -795,6 +796,8 @@ def give_way_scores(
     free: np.ndarray,
     margin_um: float = 1.0,
     wait_cost: float = 0.5,
+    goal_dist: np.ndarray | None = None,
+    goal_weight: float = 0.0,
 ) -> np.ndarray:
     """``(9,)`` scores that take ``agent`` off ``other``'s way, to the nearest siding.
 
@@ -804,6 +807,13 @@ def give_way_scores(
     ``wait_cost`` at a siding, 2 cells elsewhere, so that the bead keeps going), over the
     cells that keep that distance from ``other``'s cell (the bead cannot pass through
     it); ``-inf`` where no siding is in reach.
+
+    With ``goal_weight`` > 0 and ``goal_dist`` (``(H * W,)``, each cell's static distance
+    to ``agent``'s goal, :func:`goal_distances`), a siding also costs ``goal_weight``
+    times its distance to the goal (less the smallest over the sidings), so that the bead
+    steps aside toward its goal rather than to the nearest siding (``goal_weight`` 1: the
+    shortest way to its goal through a siding). Sidings that cannot reach the goal are
+    left out, unless none can.
     """
     from scipy.sparse.csgraph import dijkstra
 
@@ -826,13 +836,45 @@ def give_way_scores(
     out = np.full(len(ACTION_DELTAS), -np.inf)
     if not sidings.size:
         return out
-    dist = dijkstra(graph._reverse, directed=True, indices=sidings, min_only=True)
+    at_siding = bool(mask[here] and clear[here])
+    g = None
+    if goal_weight > 0 and goal_dist is not None:
+        g = np.asarray(goal_dist, dtype=float)[sidings]
+        if not np.isfinite(g).any():
+            g = None
+    if g is None:
+        dist = dijkstra(graph._reverse, directed=True, indices=sidings, min_only=True)
+    else:
+        # A source joined to every siding s by goal_weight * (its goal distance): the
+        # distance from a cell is then min_s (way to s + goal_weight * goal distance of s).
+        from scipy.sparse import csr_matrix, hstack, vstack
+
+        n = h * w
+        keep = np.isfinite(g)
+        cost = goal_weight * (g[keep] - g[keep].min()) + 1e-9  # > 0: a stored edge
+        src = csr_matrix((cost, (np.zeros(keep.sum(), dtype=np.int64), sidings[keep])),
+                         shape=(1, n))  # fmt: skip
+        rev = graph._reverse.tocsr()
+        aug = vstack([hstack([rev, csr_matrix((n, 1))]), hstack([src, csr_matrix((1, 1))])])
+        dist = dijkstra(aug.tocsr(), directed=True, indices=n)[:n]
     v = graph.nbr[here]
     ok = (v >= 0) & np.isfinite(dist[np.maximum(v, 0)])
     out[ok] = -(dist[v[ok]] + graph.move_costs(wait_cost)[ok])
-    if dist[here] > 0:  # away from a siding, waiting costs more than any one move
+    if not at_siding:  # away from a siding, waiting costs more than any one move
         out[0] = -(dist[here] + 2.0)
     return out
+
+
+def goal_distances(
+    snapshot: TaskSnapshot, agent: AgentID, free: np.ndarray, graphs: dict | None = None
+) -> np.ndarray:
+    """``(H * W,)`` static distances (cells) from each cell to ``agent``'s goal."""
+    i = snapshot.index(agent)
+    w = snapshot.grid_shape[1]
+    graph, fields = _graph(graphs if graphs is not None else {}, free, int(snapshot.agent_types[i]))
+    goal = int(snapshot.goals[i, 0]) * w + int(snapshot.goals[i, 1])
+    _add_fields(graph, fields, {goal})
+    return fields[goal][0]
 
 
 def _graph(cache: dict, free: np.ndarray, t: int) -> tuple[Any, dict]:

@@ -77,14 +77,16 @@ GUIDED: dict[str, float | bool | int] = {
 #: bead's static path 4 cells longer or more waits and makes way for it (``yield_arrivals``;
 #: docs/ihvin_gat.md, *Arrivals that wait for the bead they would lengthen*); and a stuck
 #: bead's detours keep to a shortest way round the standing beads (``detour_routes``;
-#: docs/ihvin_gat.md, *Detours along a way round*).
+#: docs/ihvin_gat.md, *Detours along a way round*); a bead that makes way steps aside
+#: toward its own goal (``siding_goal`` 0.5; docs/ihvin_gat.md, *Sidings on the way*).
 SAMPLED: dict[str, str | float | bool | int] = {"decode": "sample", "min_prob": 0.05,
                                                 "hold_sealing": True, "make_way": 20,
                                                 "let_pass": True, "unblock": 20,
                                                 "workspace_paths": True, "safe_draws": True,
                                                 "detour_after": 8,
                                                 "yield_arrivals": 4,
-                                                "detour_routes": True}  # fmt: skip
+                                                "detour_routes": True,
+                                                "siding_goal": 0.5}  # fmt: skip
 
 #: File name (in ``oet_agents/checkpoints/``) of the checkpoint that ships with the package:
 #: trained on the expert's actions, for the argmax, safe and guided decodings and the shield.
@@ -153,6 +155,7 @@ class IHVINGATPolicy:
         detour_after: int = 0,
         yield_arrivals: int = 0,
         detour_routes: bool = False,
+        siding_goal: float = 0.0,
     ) -> None:
         """Wrap ``model`` (put in eval mode; it is not copied).
 
@@ -282,6 +285,11 @@ class IHVINGATPolicy:
                 shortest way round the other active beads as they stand
                 (:func:`~oet_agents.ihvin.decode.route_moves`), where there is one; STOP
                 and its shortest static moves stay. False: the model's other moves.
+            siding_goal: With ``make_way``: how much a bead that makes way weighs its own
+                goal in choosing where to step aside. A siding (a cell off the other
+                bead's path) costs the way to it plus ``siding_goal`` times its static
+                distance to the bead's goal
+                (:func:`~oet_agents.ihvin.decode.give_way_scores`); 0: the nearest siding.
 
         Raises:
             ValueError: for an unknown ``decode`` or ``order``, a negative margin, noise,
@@ -302,7 +310,8 @@ class IHVINGATPolicy:
         if order not in ORDERS:
             raise ValueError(f"IHVINGATPolicy: order must be one of {ORDERS}, got {order!r}")
         numbers = {"margin_um": margin_um, "stall_noise": stall_noise, "path_prior": path_prior,
-                   "yield_cost": yield_cost, "arrival_cost": arrival_cost}  # fmt: skip
+                   "yield_cost": yield_cost, "arrival_cost": arrival_cost,
+                   "siding_goal": siding_goal}  # fmt: skip
         for name, value in numbers.items():
             if not value >= 0:
                 raise ValueError(f"IHVINGATPolicy: {name} must be >= 0, got {value!r}")
@@ -332,6 +341,9 @@ class IHVINGATPolicy:
             raise ValueError("IHVINGATPolicy: path_prior needs decode='safe' (the argmax "
                              f"decoding is the model's own), got decode={decode!r}")  # fmt: skip
         _check_rules(decode, hold_sealing, make_way, let_pass, unblock, yield_arrivals)
+        if siding_goal > 0 and not make_way:
+            raise ValueError("IHVINGATPolicy: siding_goal needs make_way (it chooses where "
+                             "a bead making way steps aside)")  # fmt: skip
         _check_draw_rules(decode, safe_draws, detour_after, detour_routes)
         if workspace_paths and not getattr(getattr(model, "config", None), "path_features", False):
             raise ValueError("IHVINGATPolicy: workspace_paths needs a model with path features "
@@ -362,6 +374,7 @@ class IHVINGATPolicy:
         self.detour_after = int(detour_after)
         self.yield_arrivals = int(yield_arrivals)
         self.detour_routes = bool(detour_routes)
+        self.siding_goal = float(siding_goal)
         self.reset()
 
     @classmethod
@@ -640,7 +653,13 @@ class IHVINGATPolicy:
             # around its own goal: arriving there is what would wall b in
             around = np.array(free)
             around[int(snapshot.agent_types[i]), snapshot.goals[i, 0], snapshot.goals[i, 1]] = False
-            sc = give_way_scores(snapshot, a, b, path, around, self.margin_um)
+            goal_dist = None
+            if self.siding_goal > 0:
+                from oet_agents.ihvin.decode import goal_distances
+
+                goal_dist = goal_distances(snapshot, a, free, self._graphs)
+            sc = give_way_scores(snapshot, a, b, path, around, self.margin_um,
+                                 goal_dist=goal_dist, goal_weight=self.siding_goal)  # fmt: skip
             sc[~allowed[rows[a]]] = -np.inf
             if np.isfinite(sc).any():
                 chosen[a] = int(sc.argmax())
