@@ -690,6 +690,53 @@ def test_give_way_scores_lead_to_the_nearest_cell_off_the_other_path():
     assert np.isneginf(give_way_scores(snap, b, a, static_path(snap, a, free), free)).all()
 
 
+def test_give_way_scores_with_the_goal_weighed_step_aside_toward_the_goal():
+    # a crosses along row 8 to (8, 13); b, at (8, 11), must step off a's path. Two
+    # branches lead up: at column 14 (the nearer siding, 4.4 cells) and at column 7
+    # (6.4 cells), the one on the way to b's goal (8, 1).
+    from oet_agents.ihvin.decode import give_way_scores, goal_distances, static_path
+
+    open_cells = {(8, c) for c in range(1, 15)} | {(r, c) for r in range(4, 8) for c in (7, 14)}
+    snap = _snapshot(
+        bead_counts=(2, 0, 0),
+        obstacle_cells=tuple(
+            (r, c) for r in range(16) for c in range(16) if (r, c) not in open_cells
+        ),
+        starts_um=(_um((8, 2)), _um((8, 11))),
+        goals_um=(_um((8, 13)), _um((8, 1))),
+        goal_assignment="off",
+    )
+    a, b = snap.agent_ids
+    free = free_cells(snap)
+    path = static_path(snap, a, free)
+    goal = goal_distances(snap, b, free)
+    assert goal[8 * 16 + 1] == 0 and goal[8 * 16 + 11] == pytest.approx(10.0)
+    nearest = give_way_scores(snap, b, a, path, free)
+    assert int(np.argmax(nearest)) == int(Action.RIGHT)  # to the siding at column 14
+    for weight in (0.5, 1.0):
+        toward = give_way_scores(snap, b, a, path, free, goal_dist=goal, goal_weight=weight)
+        assert int(np.argmax(toward)) == int(Action.LEFT), weight  # to column 7
+        assert toward[0] < toward[int(Action.LEFT)]  # off a siding, waiting costs more
+    # weighted at 0 or without the distances: the nearest siding, as before
+    same = give_way_scores(snap, b, a, path, free, goal_dist=goal, goal_weight=0.0)
+    np.testing.assert_array_equal(same, nearest)
+    # no siding can reach the goal: the distances are left out
+    cut = np.full_like(goal, np.inf)
+    np.testing.assert_array_equal(
+        give_way_scores(snap, b, a, path, free, goal_dist=cut, goal_weight=1.0), nearest
+    )
+
+
+def test_siding_goal_needs_make_way_and_is_not_negative():
+    from oet_agents import make_policy
+
+    assert make_policy("ihvin-gat-sampled").siding_goal == SAMPLED["siding_goal"] > 0
+    with pytest.raises(ValueError, match="siding_goal needs make_way"):
+        make_policy("ihvin-gat", siding_goal=0.5)
+    with pytest.raises(ValueError, match="siding_goal must be >= 0"):
+        make_policy("ihvin-gat-sampled", siding_goal=-1.0)
+
+
 def _sampling_state():
     import torch
 
