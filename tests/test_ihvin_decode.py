@@ -656,22 +656,29 @@ def test_make_policy_rejects_an_option_nothing_would_take():
     assert make_policy("ihvin-gat-shielded", patience=3).patience == 3
 
 
+def _branched_corridor(branch_cols: tuple[int, ...], b_col: int):
+    """Two ps10 beads in a corridor along row 8 (columns 1-14), branches up from it.
+
+    Each branch column has rows 4-7 open. Bead a starts at (8, 2) for (8, 13); bead b
+    stands at (8, ``b_col``) with its goal at (8, 1).
+    """
+    open_cells = {(8, c) for c in range(1, 15)} | {(r, c) for r in range(4, 8) for c in branch_cols}
+    return _snapshot(
+        bead_counts=(2, 0, 0),
+        obstacle_cells=tuple(
+            (r, c) for r in range(16) for c in range(16) if (r, c) not in open_cells
+        ),
+        starts_um=(_um((8, 2)), _um((8, b_col))),
+        goals_um=(_um((8, 13)), _um((8, 1))),
+        goal_assignment="off",
+    )
+
+
 def test_give_way_scores_lead_to_the_nearest_cell_off_the_other_path():
     from oet_agents.ihvin.decode import give_way_scores, static_path
 
     def scene(branch):
-        open_cells = {(8, c) for c in range(1, 15)} | (
-            {(r, 7) for r in range(4, 8)} if branch else set()
-        )
-        return _snapshot(
-            bead_counts=(2, 0, 0),
-            obstacle_cells=tuple(
-                (r, c) for r in range(16) for c in range(16) if (r, c) not in open_cells
-            ),
-            starts_um=(_um((8, 2)), _um((8, 10))),
-            goals_um=(_um((8, 13)), _um((8, 1))),
-            goal_assignment="off",
-        )
+        return _branched_corridor((7,) if branch else (), b_col=10)
 
     snap = scene(branch=True)
     a, b = snap.agent_ids
@@ -696,16 +703,7 @@ def test_give_way_scores_with_the_goal_weighed_step_aside_toward_the_goal():
     # (6.4 cells), the one on the way to b's goal (8, 1).
     from oet_agents.ihvin.decode import give_way_scores, goal_distances, static_path
 
-    open_cells = {(8, c) for c in range(1, 15)} | {(r, c) for r in range(4, 8) for c in (7, 14)}
-    snap = _snapshot(
-        bead_counts=(2, 0, 0),
-        obstacle_cells=tuple(
-            (r, c) for r in range(16) for c in range(16) if (r, c) not in open_cells
-        ),
-        starts_um=(_um((8, 2)), _um((8, 11))),
-        goals_um=(_um((8, 13)), _um((8, 1))),
-        goal_assignment="off",
-    )
+    snap = _branched_corridor((7, 14), b_col=11)
     a, b = snap.agent_ids
     free = free_cells(snap)
     path = static_path(snap, a, free)
