@@ -51,7 +51,13 @@ import numpy as np
 from _common import machine_info, metric_row, split_counts
 
 from oet_agents import evaluate
-from oet_agents.ihvin.policy import GUIDED, SAMPLED, SHIPPED_SAMPLED, shipped_checkpoint
+from oet_agents.ihvin.policy import (
+    GUIDED,
+    SAMPLED,
+    SAMPLED_SHIELDED,
+    SHIPPED_SAMPLED,
+    shipped_checkpoint,
+)
 
 PAPER = {  # Table II of the paper: AR, SR, PI in %
     13: (97.2, 94.7, 1.08),
@@ -86,7 +92,7 @@ MODES: dict[str, dict[str, Any]] = {
     "guided": {"decode": "safe", **GUIDED},
     "shield": {"decode": "argmax", "shield": True},
     "sampled": dict(SAMPLED),
-    "sampled-shield": {**SAMPLED, "shield": True},
+    "sampled-shield": {**SAMPLED_SHIELDED, "shield": True},
 }
 
 
@@ -352,7 +358,7 @@ def main() -> None:
         if not isinstance(extra, dict):
             parser.error(f"--{mode}-options must be a JSON object, got {extra!r}")
         MODES[mode] = {**MODES[mode], **extra}
-    MODES["sampled-shield"] = {**MODES["sampled"], "shield": True}
+    MODES["sampled-shield"] = {**SAMPLED_SHIELDED, **args.sampled_options, "shield": True}
     path = args.model or str(shipped_checkpoint())
     beads = [int(b) for b in args.beads.split(",") if b]
     m = machine_info()

@@ -133,7 +133,8 @@ def make_policy(name_or_path: str, **kwargs: Any) -> Policy:
     (:data:`oet_agents.ihvin.policy.SAMPLED`): the raw policy with the fewest losses and
     the shortest paths. ``"ihvin-gat-sampled-shielded"`` is that policy behind the
     Algorithm 1 shield (``shield=True``: unsafe moves repaired by the expert, beads stalled
-    for ``patience`` steps handed to it).
+    for ``patience`` steps handed to it), with the options its Table II rows were measured
+    with (:data:`oet_agents.ihvin.policy.SAMPLED_SHIELDED`: ``unblock`` 20).
 
     Raises:
         ValueError: for an unknown name (the message lists the known ones), or a checkpoint
@@ -167,11 +168,16 @@ def make_policy(name_or_path: str, **kwargs: Any) -> Policy:
 
             kwargs = {"decode": "safe", **GUIDED, **kwargs}
         elif name_or_path.startswith("ihvin-gat-sampled"):
-            from oet_agents.ihvin.policy import SAMPLED, SHIPPED_SAMPLED, shipped_checkpoint
+            from oet_agents.ihvin.policy import (
+                SAMPLED,
+                SAMPLED_SHIELDED,
+                SHIPPED_SAMPLED,
+                shipped_checkpoint,
+            )
 
-            kwargs = {**SAMPLED, "path": shipped_checkpoint(SHIPPED_SAMPLED), **kwargs}
-            if name_or_path == "ihvin-gat-sampled-shielded":
-                kwargs = {"shield": True, **kwargs}
+            shielded = name_or_path == "ihvin-gat-sampled-shielded"
+            base = {**SAMPLED_SHIELDED, "shield": True} if shielded else SAMPLED
+            kwargs = {**base, "path": shipped_checkpoint(SHIPPED_SAMPLED), **kwargs}
         return make_ihvin_gat(**kwargs)  # type: ignore[no-any-return]
     try:
         factory = _REGISTRY[name_or_path]

@@ -9,7 +9,13 @@ import oet_gym
 from oet_agents import run_episode
 from oet_agents.ihvin import IHVINGAT, IHVINGATConfig
 from oet_agents.ihvin.decode import detour_scores, free_cells, path_prior, safe_decode
-from oet_agents.ihvin.policy import GUIDED, SAMPLED, IHVINGATPolicy, make_ihvin_gat
+from oet_agents.ihvin.policy import (
+    GUIDED,
+    SAMPLED,
+    SAMPLED_SHIELDED,
+    IHVINGATPolicy,
+    make_ihvin_gat,
+)
 from oet_agents.shield import violations
 from oet_gym.actions import Action
 from tests.conftest import SMALL
@@ -533,6 +539,11 @@ def test_the_sampled_checkpoint_ships_with_its_card_and_replays_a_seed():
     shielded = make_policy("ihvin-gat-sampled-shielded", patience=7)
     assert isinstance(shielded, ShieldedPolicy) and shielded.patience == 7
     inner = shielded.policy
+    # measured with unblock 20 (SAMPLED_SHIELDED); the raw policy unblocks sooner
+    assert inner.unblock == SAMPLED_SHIELDED["unblock"] == 20 > sampled.unblock
+    assert {k: v for k, v in SAMPLED_SHIELDED.items() if k != "unblock"} == {
+        k: v for k, v in SAMPLED.items() if k != "unblock"
+    }
     assert inner.decode == "sample" and inner.detour_routes and inner.model.config == expect
     run = run_episode(env, shielded, seed=5)
     assert run.escapes == run.collisions == 0 and shielded.stats()["actions_total"] > 0

@@ -34,6 +34,7 @@ from oet_gym.types import AgentID
 __all__ = [
     "GUIDED",
     "SAMPLED",
+    "SAMPLED_SHIELDED",
     "SHIPPED",
     "SHIPPED_SAMPLED",
     "IHVINGATPolicy",
@@ -70,8 +71,9 @@ GUIDED: dict[str, float | bool | int] = {
 #: a bead steps off the other bead's way for up to 20 steps (``make_way``), and the path
 #: features see the whole workspace (``workspace_paths``; docs/ihvin_gat.md, *Making way*);
 #: the bead made way for then takes its static path (``let_pass``), and the beads in the
-#: way of a bead stalled for 20 steps make way for it too (``unblock``; docs/ihvin_gat.md,
-#: *Letting the other bead pass*); the draws keep the beads r_s apart (``safe_draws``) and
+#: way of a bead stalled for 7 steps make way for it too (``unblock``; docs/ihvin_gat.md,
+#: *Letting the other bead pass*; 7 since *Sidings on the way*); the draws keep the beads
+#: r_s apart (``safe_draws``) and
 #: a bead leaves its shortest static paths only when stuck for 8 steps (``detour_after``;
 #: docs/ihvin_gat.md, *Waiting instead of detouring*); an arrival that would make another
 #: bead's static path 4 cells longer or more waits and makes way for it (``yield_arrivals``;
@@ -81,12 +83,17 @@ GUIDED: dict[str, float | bool | int] = {
 #: toward its own goal (``siding_goal`` 0.5; docs/ihvin_gat.md, *Sidings on the way*).
 SAMPLED: dict[str, str | float | bool | int] = {"decode": "sample", "min_prob": 0.05,
                                                 "hold_sealing": True, "make_way": 20,
-                                                "let_pass": True, "unblock": 20,
+                                                "let_pass": True, "unblock": 7,
                                                 "workspace_paths": True, "safe_draws": True,
                                                 "detour_after": 8,
                                                 "yield_arrivals": 4,
                                                 "detour_routes": True,
                                                 "siding_goal": 0.5}  # fmt: skip
+
+#: The options of ``make_policy("ihvin-gat-sampled-shielded")``: :data:`SAMPLED` with
+#: ``unblock`` 20, the setting its Table II rows were measured with (behind the shield the
+#: expert takes over a bead that has stalled for 10 steps, ``patience``).
+SAMPLED_SHIELDED: dict[str, str | float | bool | int] = {**SAMPLED, "unblock": 20}
 
 #: File name (in ``oet_agents/checkpoints/``) of the checkpoint that ships with the package:
 #: trained on the expert's actions, for the argmax, safe and guided decodings and the shield.
