@@ -718,10 +718,7 @@ def static_path(
     """
     i = snapshot.index(agent)
     w = snapshot.grid_shape[1]
-    graph, fields = _graph(graphs if graphs is not None else {}, free, int(snapshot.agent_types[i]))
-    goal = int(snapshot.goals[i, 0]) * w + int(snapshot.goals[i, 1])
-    _add_fields(graph, fields, {goal}, descent=True)
-    dist, descent = fields[goal]
+    dist, descent = _goal_field(snapshot, agent, free, graphs, descent=True)
     u = int(snapshot.cells[i, 0]) * w + int(snapshot.cells[i, 1])
     path = [u, *_descend(dist, descent, u)]
     return np.stack(np.divmod(np.asarray(path, dtype=np.int64), w), axis=1)
@@ -836,7 +833,7 @@ def give_way_scores(
     out = np.full(len(ACTION_DELTAS), -np.inf)
     if not sidings.size:
         return out
-    at_siding = bool(mask[here] and clear[here])
+    at_siding = bool(clear[here])  # (mask[here] is set above)
     g = None
     if goal_weight > 0 and goal_dist is not None:
         g = np.asarray(goal_dist, dtype=float)[sidings]
@@ -854,9 +851,11 @@ def give_way_scores(
         cost = goal_weight * (g[keep] - g[keep].min()) + 1e-9  # > 0: a stored edge
         src = csr_matrix((cost, (np.zeros(keep.sum(), dtype=np.int64), sidings[keep])),
                          shape=(1, n))  # fmt: skip
-        rev = graph._reverse.tocsr()
-        aug = vstack([hstack([rev, csr_matrix((n, 1))]), hstack([src, csr_matrix((1, 1))])])
-        dist = dijkstra(aug.tocsr(), directed=True, indices=n)[:n]
+        aug = vstack(
+            [hstack([graph._reverse, csr_matrix((n, 1))]), hstack([src, csr_matrix((1, 1))])],
+            format="csr",
+        )
+        dist = dijkstra(aug, directed=True, indices=n)[:n]
     v = graph.nbr[here]
     ok = (v >= 0) & np.isfinite(dist[np.maximum(v, 0)])
     out[ok] = -(dist[v[ok]] + graph.move_costs(wait_cost)[ok])
@@ -869,12 +868,23 @@ def goal_distances(
     snapshot: TaskSnapshot, agent: AgentID, free: np.ndarray, graphs: dict | None = None
 ) -> np.ndarray:
     """``(H * W,)`` static distances (cells) from each cell to ``agent``'s goal."""
+    return _goal_field(snapshot, agent, free, graphs)[0]
+
+
+def _goal_field(
+    snapshot: TaskSnapshot,
+    agent: AgentID,
+    free: np.ndarray,
+    graphs: dict | None,
+    descent: bool = False,
+) -> tuple[np.ndarray, Any]:
+    """The cached ``(distances, descent)`` field of ``agent``'s goal (:func:`_add_fields`)."""
     i = snapshot.index(agent)
     w = snapshot.grid_shape[1]
     graph, fields = _graph(graphs if graphs is not None else {}, free, int(snapshot.agent_types[i]))
     goal = int(snapshot.goals[i, 0]) * w + int(snapshot.goals[i, 1])
-    _add_fields(graph, fields, {goal})
-    return fields[goal][0]
+    _add_fields(graph, fields, {goal}, descent=descent)
+    return fields[goal]
 
 
 def _graph(cache: dict, free: np.ndarray, t: int) -> tuple[Any, dict]:

@@ -634,7 +634,13 @@ class IHVINGATPolicy:
         still has to pass the goal, the turn goes on: back at its goal, the bead that made
         way would stand in its way again).
         """
-        from oet_agents.ihvin.decode import free_cells, give_way_scores, near_path, static_path
+        from oet_agents.ihvin.decode import (
+            free_cells,
+            give_way_scores,
+            goal_distances,
+            near_path,
+            static_path,
+        )
         from oet_agents.shield import goal_cuts_off
 
         free = free_cells(snapshot, self._free)
@@ -662,8 +668,6 @@ class IHVINGATPolicy:
             around[int(snapshot.agent_types[i]), snapshot.goals[i, 0], snapshot.goals[i, 1]] = False
             goal_dist = None
             if self.siding_goal > 0:
-                from oet_agents.ihvin.decode import goal_distances
-
                 goal_dist = goal_distances(snapshot, a, free, self._graphs)
             sc = give_way_scores(snapshot, a, b, path, around, self.margin_um,
                                  goal_dist=goal_dist, goal_weight=self.siding_goal)  # fmt: skip
